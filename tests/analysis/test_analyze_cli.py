@@ -67,3 +67,19 @@ def test_real_training_rollouts_become_analysis_rollouts(myofullbody):
     with pytest.raises(NoGaitCycleError, match="no complete gait cycle"):
         summarise([ro], layout, ro)
     env.close()
+
+
+def test_env_settings_of_the_evaluation_parse_nested_and_reject_bad_items():
+    from mshuman.cli.analysis_commands import _env_settings
+    from mshuman.models import MshumanError
+    from mshuman.training.rollouts import _merged
+
+    settings = _env_settings(["assist.strength=0", "max_cycles=2", "assist.frequency_hz=3.5"])
+    assert settings == {"assist": {"strength": 0, "frequency_hz": 3.5}, "max_cycles": 2}
+    # merged into a run's own settings field by field: the run's weight support survives
+    run = {"assist": {"strength": 1, "weight_support": 0.2}, "random_start": True}
+    assert _merged(run, settings) == {"assist": {"strength": 0, "frequency_hz": 3.5, "weight_support": 0.2},
+                                      "random_start": True, "max_cycles": 2}
+    assert _env_settings(None) is None
+    with pytest.raises(MshumanError, match="KEY=VALUE"):
+        _env_settings(["assist.strength"])

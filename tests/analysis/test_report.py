@@ -104,3 +104,17 @@ def test_partial_report_plots_joint_angles_against_time(tmp_path):
     img = mpimg.imread(files["joint_angles_time"])
     assert img.shape[0] > 300 and img.std() > 0.05
     assert "joint_angles_time.png" in files["report"].read_text()
+
+
+def test_report_says_when_the_policy_ran_with_root_assist(tmp_path):
+    assisted = rollout(cycles=4, phase_shift=0.1, label="tsht")
+    assisted.assist = np.linspace(0.2, 0.6, assisted.n_steps)  # force / body weight per step
+    result = summarise([assisted], layout(), rollout(cycles=3, label="reference"))
+    assert result.episodes[0]["assist_bw_mean"] == pytest.approx(0.4)
+    assert result.episodes[0]["assist_bw_peak"] == pytest.approx(0.6)
+    text = write_report(result, tmp_path / "full", progress=False)["report"].read_text()
+    assert "Root assist on" in text and "40 % of body weight on average, peak 60 %" in text
+    assert "root assist, mean / peak (% BW)" in text and "| 40 / 60 |" in text
+    # without assist: neither the note nor the column
+    plain = write_report(synthetic_result(), tmp_path / "plain", progress=False)["report"].read_text()
+    assert "Root assist" not in plain and "% BW" not in plain

@@ -37,6 +37,10 @@ def test_load_policy_and_rollout_record_every_step(trained_runs):
         assert ep["return"] == pytest.approx(ep["reward"].sum())
         assert np.allclose(ep["reward_terms"]["imitation"], ep["reward"])
         assert np.all(np.diff(ep["time"]) > 0)
+        assert ep["assist_force"].shape == (t,) and np.all(ep["assist_force"] == 0.0)  # the paper's task: no assist
+    assisted, _ = load_policy(run, env_kwargs={"assist": {"strength": 1.0}})
+    ep = rollout(assisted, predict, episodes=1, seed=3)[0]
+    assert np.all(ep["assist_force"] > 0)  # the harness force per step, in body weights
     a = evaluate_episodes(env, predict, 2, seed=5)
     b = evaluate_episodes(env, predict, 2, seed=5)
     assert a["returns"] == b["returns"]  # deterministic policy, seeded resets

@@ -18,7 +18,7 @@ import numpy as np
 
 from mshuman.analysis.plots import SIDE_NAMES, plot_activations, plot_joint_angles, plot_joint_angles_over_time
 from mshuman.analysis.rollout import Rollout
-from mshuman.analysis.summary import AnalysisResult, episode_table
+from mshuman.analysis.summary import AnalysisResult, assist_note, episode_table
 from mshuman.analysis.video import VideoConfig, filmstrip, write_video
 
 REPORT_FILES = {
@@ -112,6 +112,9 @@ def report_markdown(result: AnalysisResult, files: dict[str, Path], meta: dict) 
         lines.append(f"- {k}: `{v}`" if k == "command" else f"- {k}: {v}")
     lines += [f"- rollouts: {result.n_rollouts}, complete gait cycles: {result.n_cycles} (cut at {cut} heel strike)",
               f"- reference: {result.reference_label}", ""]
+    note = assist_note(result.episodes)
+    if note:
+        lines += [note, ""]
 
     lines += ["## Joint angles", "",
               "Sagittal plane, degrees; positive = hip flexion, knee flexion, ankle dorsiflexion (the models' "
@@ -172,11 +175,18 @@ def report_markdown(result: AnalysisResult, files: dict[str, Path], meta: dict) 
 
 
 def _episode_lines(rows: list[dict]) -> list[str]:
-    lines = ["| episode | duration (s) | steps | gait cycles | return | ended by |", "|---:|---:|---:|---:|---:|---|"]
+    assisted = any("assist_bw_mean" in r for r in rows)
+    extra = (" root assist, mean / peak (% BW) |", "---:|") if assisted else ("", "")
+    lines = ["| episode | duration (s) | steps | gait cycles | return | ended by |" + extra[0],
+             "|---:|---:|---:|---:|---:|---|" + extra[1]]
     for k, r in enumerate(rows):
         ended = {True: "fall / divergence", False: "time limit"}.get(r.get("terminated"), "–")
+        assist = ""
+        if assisted:
+            assist = (f" {100 * r['assist_bw_mean']:.0f} / {100 * r['assist_bw_peak']:.0f} |" if "assist_bw_mean" in r
+                      else " 0 / 0 |")
         lines.append(f"| {k} | {r['duration_s']:.2f} | {r['steps']} | {r.get('cycles', '–')} | "
-                     f"{_fmt(r.get('return'), 1)} | {ended} |")
+                     f"{_fmt(r.get('return'), 1)} | {ended} |" + assist)
     return lines
 
 
@@ -206,7 +216,9 @@ def write_partial_report(rollouts: list[Rollout], out_dir: str | Path, reason: s
                                             "episodes": rows, "meta": meta or {}}, indent=2, default=float) + "\n")
     lines = [f"# Gait analysis: {rollouts[0].label if rollouts else ''}", ""]
     lines += [f"- {k}: `{v}`" if k == "command" else f"- {k}: {v}" for k, v in (meta or {}).items()]
-    lines += ["", "**No gait analysis:** " + reason, "", "## Episodes", ""] + _episode_lines(rows)
+    note = assist_note(rows)
+    lines += ([""] + [note] if note else []) + ["", "**No gait analysis:** " + reason, "", "## Episodes", ""]
+    lines += _episode_lines(rows)
     if "joint_angles_time" in files:
         lines += ["", "## Joint angles of the longest episode", "",
                   f"![joint angles against time]({files['joint_angles_time'].name})"]

@@ -295,7 +295,22 @@ def episode_table(rollouts: list[Rollout], events: list[GaitEvents] | None = Non
             row["return"] = float(np.sum(r.reward))
         if "terminated" in r.episode:
             row["terminated"] = bool(r.episode["terminated"])
+        if r.assist is not None and np.any(r.assist > 0):
+            row["assist_bw_mean"] = float(np.mean(r.assist))
+            row["assist_bw_peak"] = float(np.max(r.assist))
         rows.append(row)
     return rows
+
+
+def assist_note(rows: list[dict]) -> str | None:
+    """A warning for the report when the rollouts ran with the root assist (rows of :func:`episode_table`)."""
+    assisted = [r for r in rows if "assist_bw_mean" in r]
+    if not assisted:
+        return None
+    mean = float(np.mean([r["assist_bw_mean"] for r in assisted]))
+    peak = float(max(r["assist_bw_peak"] for r in assisted))
+    return (f"**Root assist on:** the policy ran with the pelvis harness of `mshuman.envs.assist` (an external "
+            f"force on the pelvis toward the reference), {100 * mean:.0f} % of body weight on average, peak "
+            f"{100 * peak:.0f} %. This is assisted walking, not walking by the muscles alone.")
 
 

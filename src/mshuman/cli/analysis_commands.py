@@ -26,6 +26,9 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the first episode")
     p.add_argument("--seconds", type=float, default=None, help="--policy reference: playback length, s "
                    "(default 4 cycles)")
+    p.add_argument("--env", action="append", default=None, metavar="KEY=VALUE",
+                   help="change a task setting of the run for the evaluation, dotted for nested ones; repeatable "
+                   "(assist.strength=0: an assisted policy without its harness; max_cycles=3)")
     g = p.add_argument_group("EMG")
     g.add_argument("--emg", default=None, metavar="FILE.csv", help="EMG envelopes: first column gait percent "
                    "or time, one column per muscle group (see docs/analysis.md)")
@@ -51,6 +54,26 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_analyze)
 
 
+def _env_settings(items: list[str] | None) -> dict | None:
+    """``--env a.b=1`` items as nested dicts ({"a": {"b": 1}}); values parsed like ``train --set``."""
+    if not items:
+        return None
+    from mshuman.models import MshumanError
+    from mshuman.training.config import parse_value
+
+    out: dict = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise MshumanError(f"--env {item!r}: expected KEY=VALUE (e.g. assist.strength=0)")
+        *groups, last = key.strip().split(".")
+        target = out
+        for g in groups:
+            target = target.setdefault(g, {})
+        target[last] = parse_value(value.strip())
+    return out
+
+
 def cmd_analyze(args) -> int:
     from mshuman.analysis.run import analyze
     from mshuman.analysis.summary import AnalysisConfig
@@ -66,7 +89,8 @@ def cmd_analyze(args) -> int:
                         view=args.view, strip_poses=args.strip_poses, tendons=not args.no_tendons)
     files = analyze(args.run, args.out, policy=args.policy, episodes=args.episodes, seed=args.seed, emg=args.emg,
                     emg_map=args.emg_map, loaded=loaded, seconds=args.seconds, config=config, video_config=video,
-                    video=not args.no_video, command="mshuman " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
+                    video=not args.no_video, command="mshuman " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
+                    env_kwargs=_env_settings(args.env))
     summary = json.loads(files["metrics"].read_text())
     if args.json:
         print(json.dumps(summary, indent=2))

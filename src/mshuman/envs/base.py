@@ -24,6 +24,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
+from mshuman.envs.assist import RootHarness
 from mshuman.envs.config import WalkConfig, make_config
 from mshuman.envs.observation import ObservationNormaliser
 from mshuman.models.errors import MshumanError
@@ -321,6 +322,7 @@ class MuscleEnv(gym.Env):
         self._n_concerned = len(self._concerned_q) + (3 if js.root_quat >= 0 else 0)
         self._max_qvel_sq = float(cfg.termination.max_qvel) ** 2
         self._chunk_start, self._chunk_q, self._chunk_v = 0, np.zeros((0, m.nq)), np.zeros((0, m.nv))
+        self.assist = RootHarness(m, cfg.assist, js.root_dofs)
         self._setup_task()
 
         # observation, action
@@ -417,6 +419,7 @@ class MuscleEnv(gym.Env):
             phase = self.np_random.uniform(0.0, 1.0) if cfg.random_start else cfg.start_phase
         t0 = float(phase) % 1.0 * ref.period
         mujoco.mj_resetData(m, d)
+        self.assist.reset(d)
         self._t0 = self._t = t0
         self._steps = 0
         self._chunk_q = self._chunk_q[:0]  # the reference table is recomputed from the new start
@@ -486,7 +489,13 @@ class MuscleEnv(gym.Env):
     def step(self, action):
         clipped_actions = self._set_action(action)
         self._before_physics()
-        mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
+        if self.assist.enabled:  # the harness follows the state at the physics rate (envs/assist.py)
+            qref, vref = self._ref_next
+            for _ in range(self.frame_skip):
+                self.assist.apply(self.data, qref, vref)
+                mujoco.mj_step(self.model, self.data)
+        else:
+            mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
         self._steps += 1
         self._t = self._t0 + self._steps * self.control_dt
         diverged = self._diverged()
@@ -510,6 +519,8 @@ class MuscleEnv(gym.Env):
         info = {"reward_terms": terms, "reward_diagnostics": diagnostics, "tracking_error": errors,
                 "diverged": diverged, "fell": fell, "clipped_actions": clipped_actions,
                 "clipped_observations": clipped_obs, "phase": phase, "time": self._t}
+        if self.assist.enabled:
+            info["root_assist"] = self.assist.step_info()
         self._task_info(info)
         return obs, float(reward), terminated, truncated, info
 

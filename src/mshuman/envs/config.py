@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
+from mshuman.envs.assist import RootAssist
 from mshuman.models.errors import MshumanError
 
 
@@ -78,6 +79,7 @@ class WalkConfig:
     reward: WalkReward = field(default_factory=WalkReward)
     termination: Termination = field(default_factory=Termination)
     observation: ObservationScales = field(default_factory=ObservationScales)
+    assist: RootAssist = field(default_factory=RootAssist)  # pelvis harness; off (strength 0) as in the paper
 
 
 @dataclass

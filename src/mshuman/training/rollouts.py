@@ -155,7 +155,7 @@ def record_activations(env: gym.Env, policy_predict: Callable[[np.ndarray, bool]
 
 # ---- full per-step records -------------------------------------------------------------------------------
 ROLLOUT_KEYS = ("time", "qpos", "qvel", "ctrl", "act", "action", "reward", "reward_terms", "reference_qpos",
-                "foot_contact", "tracking_rms", "phase")
+                "foot_contact", "tracking_rms", "phase", "assist_force")
 
 
 def video_recorder(model: mujoco.MjModel, width: int = 480, height: int = 360, muscles: bool = False):
@@ -195,6 +195,7 @@ def rollout(env: gym.Env, predict: Predict, episodes: int = 1, seed: int = 0,
     ``foot_contact``    (T, 2) bool         right, left foot geoms (profile ``foot_geoms``) touch the floor
     ``tracking_rms``    (T,)                ``info["tracking_error"]["joint_rms"]`` (rad; NaN if absent)
     ``phase``           (T,)                gait phase in [0, 1)
+    ``assist_force``    (T,)                root-assist force / body weight (``info["root_assist"]``; 0 without)
     ``return``          float               sum of ``reward``
     ``length``          int                 T
     ``terminated``      bool                ended by a fall or divergence (else truncated)
@@ -236,6 +237,7 @@ def rollout(env: gym.Env, predict: Predict, episodes: int = 1, seed: int = 0,
                 rows["foot_contact"].append(probe.foot_contacts(data))
                 rows["tracking_rms"].append(float((info.get("tracking_error") or {}).get("joint_rms", np.nan)))
                 rows["phase"].append(float(info.get("phase", np.nan)))
+                rows["assist_force"].append(float((info.get("root_assist") or {}).get("force_bw", 0.0)))
                 if frames is not None and len(rows["time"]) % render_every == 0:
                     frames.append(base.render() if recorder is None else recorder.frame(data))
                 done = term or trunc
@@ -259,7 +261,9 @@ def load_policy(run_dir: str | Path, stage: str | None = None, device: str = "cp
         stage: the stage to load (``collect`` or ``train``); default the last one with a model (its final
             model, else its latest checkpoint).
         device: torch device for the policy.
-        env_kwargs: extra keywords for ``gymnasium.make`` (e.g. ``render_mode="rgb_array"``).
+        env_kwargs: extra keywords for ``gymnasium.make`` (e.g. ``render_mode="rgb_array"``), merged into the
+            run's own: a dict updates a nested setting field by field (``{"assist": {"strength": 0}}`` keeps
+            the run's other assist settings).
 
     Returns ``(env, predict)``; ``env.unwrapped`` is the task, ``env`` the representation wrapper.
     """
@@ -271,7 +275,7 @@ def load_policy(run_dir: str | Path, stage: str | None = None, device: str = "cp
     name, model_path = run.policy_file(stage)
     config = run.config()
     if env_kwargs:
-        config.env_kwargs = {**config.env_kwargs, **env_kwargs}
+        config.env_kwargs = _merged(config.env_kwargs, env_kwargs)
     task = make_task(config)
     env = load_representation(task, run.stage_dir(name) / "representation")
     sac = _load_sac(model_path, device)
@@ -285,6 +289,14 @@ def load_policy(run_dir: str | Path, stage: str | None = None, device: str = "cp
     predict.sac = sac  # type: ignore[attr-defined]
     predict.stage = name  # type: ignore[attr-defined]
     return env, predict
+
+
+def _merged(base: dict, update: dict) -> dict:
+    """``base`` updated by ``update``, nested dicts merged key by key."""
+    out = dict(base)
+    for key, value in update.items():
+        out[key] = _merged(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
 
 
 def _load_sac(path: Path, device: str = "cpu"):
