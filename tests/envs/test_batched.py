@@ -217,6 +217,8 @@ def test_warp_env_refuses_bad_sizes_and_devices():
             WarpWalkVecEnv(2, device="cuda")
     with pytest.raises(MshumanError, match="dtype"):
         WarpWalkVecEnv(2, device="cpu", options={"dtype": "float16"})
+    with pytest.raises(MshumanError, match="root assist"):
+        WarpWalkVecEnv(2, "myofullbody", device="cpu", assist={"strength": 1.0})
 
 
 @pytest.mark.slow

@@ -343,6 +343,9 @@ class WarpWalkVecEnv:
         env = self.template
         if not isinstance(env, WalkEnv) or type(env)._reward is not WalkEnv._reward:
             raise MshumanError("the batched backend implements mshuman/Walk-v0 only (a WalkEnv template)")
+        if env.assist.enabled:
+            raise MshumanError("the batched backend has no root assist (envs/assist.py); use the CPU WalkEnv, "
+                               "or leave assist.strength and assist.weight_support at 0")
         self.n_envs = int(n_envs)
         self.model = m = env.model
         self.config = env.config
