@@ -89,3 +89,20 @@ def test_mapping_syntax_errors():
     assert parse_mapping(["A=x, B=y", "C=z"]) == {"A": "x", "B": "y", "C": "z"}
     with pytest.raises(MshumanError, match="COLUMN=TARGET"):
         parse_mapping("tibialis_anterior")
+
+
+def test_example_timing_file_maps_every_column_to_model_muscles(myofullbody):
+    from pathlib import Path
+
+    from mshuman.analysis.run import resolve_emg
+
+    path = Path(__file__).resolve().parents[2] / "examples" / "emg" / "perry-timing.csv"
+    emg = load_emg_csv(path)
+    assert list(emg.envelopes) == ["GMAX", "VAS", "RF", "HAM", "SOL", "GAS", "TA"]
+    assert np.array_equal(emg.percent, np.arange(101))
+    ta = emg.envelopes["TA"]
+    assert ta[5] == 1 and ta[30] == 0 and ta[80] == 1  # loading response and swing on, mid-stance off
+    targets = resolve_emg(emg, myofullbody.model, myofullbody.profile)
+    assert [t.target for t in targets] == ["gluteus_maximus_r", "vasti_r", "rectus_femoris_r", "hamstrings_r",
+                                           "soleus_r", "gastrocnemius_r", "tibialis_anterior_r"]
+    assert all(len(t.muscles) >= 1 and np.all(t.actuators >= 0) for t in targets)
