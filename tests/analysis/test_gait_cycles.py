@@ -73,6 +73,18 @@ def test_events_of_a_rollout_starting_mid_cycle():
     assert ev.cycles["r"] == [(70, 170), (170, 270), (270, 370)]
 
 
+def test_events_from_foot_forces_above_a_threshold():
+    ro = rollout(cycles=4, start_step=30)
+    # the feet touch the floor all the time, but carry load only in the synthetic stance phases
+    forces = np.where(ro.contact, 400.0, 8.0)
+    ro.contact = np.ones_like(ro.contact)
+    ro.foot_force = forces
+    assert detect_events(ro).strikes["r"].tolist() == []  # contact flags alone: one long stance
+    ev = detect_events(ro, force_threshold=20.0)
+    assert ev.strikes["r"].tolist() == [70, 170, 270, 370] and ev.strikes["l"].tolist() == [20, 120, 220, 320]
+    assert detect_events(ro, force_threshold=500.0).strikes["r"].tolist() == []  # never that loaded
+
+
 def test_gait_metrics_of_the_synthetic_walk():
     ro = rollout(cycles=5)
     metrics = gait_metrics([ro], [detect_events(ro)])

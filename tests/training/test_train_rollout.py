@@ -34,6 +34,8 @@ def test_load_policy_and_rollout_record_every_step(trained_runs):
         assert np.allclose(ep["reference_qpos"], base.reference.qpos(ep["time"]))
         assert ep["foot_contact"].dtype == bool and ep["foot_contact"].shape == (t, 2)
         assert ep["foot_contact"][:3].any()  # the episode starts on the reference, feet on the floor
+        assert ep["foot_force"].shape == (t, 2) and np.all(ep["foot_force"] >= 0)
+        assert np.all(ep["foot_force"][~ep["foot_contact"]] == 0) and ep["foot_force"][ep["foot_contact"]].max() > 1
         assert ep["return"] == pytest.approx(ep["reward"].sum())
         assert np.allclose(ep["reward_terms"]["imitation"], ep["reward"])
         assert np.all(np.diff(ep["time"]) > 0)

@@ -102,11 +102,16 @@ class GaitEvents:
 
 
 def detect_events(rollout: Rollout, min_stance_s: float = 0.05, min_swing_s: float = 0.05,
-                  max_deviation: float = 0.5) -> GaitEvents:
-    """Heel strikes, toe-offs and gait cycles of both feet from ``rollout.contact`` (durations in s)."""
+                  max_deviation: float = 0.5, force_threshold: float = 0.0) -> GaitEvents:
+    """Heel strikes, toe-offs and gait cycles of both feet (durations in s) from the foot forces of the
+    rollout above ``force_threshold`` (N) when it has them and the threshold is positive, else from
+    ``rollout.contact``."""
     on = max(1, round(min_stance_s / rollout.dt))
     off = max(1, round(min_swing_s / rollout.dt))
-    contact = np.stack([clean_contact(rollout.contact[:, k], on, off) for k in range(2)], axis=1)
+    raw = rollout.contact
+    if force_threshold > 0 and rollout.foot_force is not None:
+        raw = rollout.foot_force > force_threshold
+    contact = np.stack([clean_contact(raw[:, k], on, off) for k in range(2)], axis=1)
     strikes = {s: heel_strikes(contact[:, k], on, off) for k, s in enumerate(SIDES)}
     offs = {s: toe_offs(contact[:, k], on, off) for k, s in enumerate(SIDES)}
     cycles = {s: gait_cycles(strikes[s], rollout.time, max_deviation) for s in SIDES}

@@ -40,6 +40,8 @@ class Rollout:
         ctrl: (T, n) muscle excitations in [0, 1]; optional. Columns of both: see ``Layout.columns``.
         ref_qpos: (T, nq) the reference the policy tracked at the same times; optional.
         reward: (T,) per-step reward; optional. ``reward_terms``: name -> (T,) components.
+        foot_force: (T, 2) normal force of the floor on the right, left foot, N; optional (gait events use it
+            with a force threshold when present).
         assist: (T,) root-assist force as a fraction of body weight (:mod:`mshuman.envs.assist`); optional.
         label: what produced it (method or policy name), used in legends.
         episode: episode facts (``return``, ``length``, ``terminated``, ``seed``) when known.
@@ -56,6 +58,7 @@ class Rollout:
     ref_qpos: np.ndarray | None = None
     reward: np.ndarray | None = None
     reward_terms: dict[str, np.ndarray] = field(default_factory=dict)
+    foot_force: np.ndarray | None = None
     assist: np.ndarray | None = None
     label: str = "simulation"
     episode: dict = field(default_factory=dict)
@@ -69,7 +72,7 @@ class Rollout:
         if n < 2 or np.any(np.diff(self.time) <= 0):
             raise MshumanError(f"rollout {self.label!r}: time must increase over at least 2 steps")
         checks = {"qpos": (self.qpos, 2), "contact": (self.contact, 2), "pelvis_pos": (self.pelvis_pos, 2)}
-        for name in ("foot_pos", "act", "ctrl", "qvel", "ref_qpos", "reward", "assist"):
+        for name in ("foot_pos", "act", "ctrl", "qvel", "ref_qpos", "reward", "foot_force", "assist"):
             value = getattr(self, name)
             if value is not None:
                 value = np.asarray(value, dtype=float)
@@ -80,6 +83,8 @@ class Rollout:
                 raise MshumanError(f"rollout {self.label!r}: {name} has {len(value)} rows, time has {n}")
         if self.contact.ndim != 2 or self.contact.shape[1] != 2:
             raise MshumanError(f"rollout {self.label!r}: contact must be (T, 2) (right, left), got {self.contact.shape}")
+        if self.foot_force is not None and self.foot_force.shape[1:] != (2,):
+            raise MshumanError(f"rollout {self.label!r}: foot_force must be (T, 2) (right, left), got {self.foot_force.shape}")
         if self.pelvis_pos.shape[1:] != (3,):
             raise MshumanError(f"rollout {self.label!r}: pelvis_pos must be (T, 3), got {self.pelvis_pos.shape}")
         self.reward_terms = {k: np.asarray(v, dtype=float) for k, v in self.reward_terms.items()}
@@ -99,7 +104,7 @@ class Rollout:
 
         Needs ``time`` and ``qpos``; takes ``act``, ``ctrl`` (columns in the task's muscle order: build the
         :class:`Layout` with the task's ``muscle_ids``), ``qvel``, ``reward``, ``reward_terms``, the reference
-        qpos (``reference_qpos`` or ``ref_qpos``), the root-assist force (``assist_force``) and the foot contact flags (``foot_contact`` or ``contact``:
+        qpos (``reference_qpos`` or ``ref_qpos``), the foot forces (``foot_force``), the root-assist force (``assist_force``) and the foot contact flags (``foot_contact`` or ``contact``:
         (T, 2) right, left) when present. Missing contact flags are
         computed from the foot geometry; pelvis and foot positions from the kinematics of ``qpos``.
         """
@@ -129,6 +134,7 @@ class Rollout:
         return cls(time=time, qpos=qpos, contact=np.asarray(contact, dtype=bool), pelvis_pos=pelvis, foot_pos=feet,
                    act=pick("act"), ctrl=pick("ctrl"), qvel=pick("qvel"),
                    ref_qpos=ref, reward=pick("reward", "rewards"), assist=pick("assist_force"),
+                   foot_force=pick("foot_force"),
                    reward_terms=terms, label=label, episode=episode)
 
 

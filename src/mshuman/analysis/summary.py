@@ -53,6 +53,9 @@ class AnalysisConfig:
         n_points: samples per normalised gait cycle (0-100 %, both ends).
         cut_side: foot whose heel strikes cut the cycles ("r" or "l").
         group_side: leg whose muscle groups are plotted and compared with EMG.
+        contact_force_n: a foot is in stance while the floor pushes on it with more than this normal force (N;
+            gait labs threshold force-plate signals the same way, typically at 10-50 N), for rollouts that
+            recorded foot forces; otherwise any contact counts. 0: any contact.
         min_stance_s, min_swing_s: contact and swing phases shorter than this (s) are flicker.
         max_cycle_deviation: cycles whose duration differs from the median by more (fraction) are dropped.
         onoff_threshold: "on" at or above this fraction of the peak (EMG timing agreement).
@@ -64,6 +67,7 @@ class AnalysisConfig:
     n_points: int = 101
     cut_side: str = "r"
     group_side: str = "r"
+    contact_force_n: float = 20.0
     min_stance_s: float = 0.05
     min_swing_s: float = 0.05
     max_cycle_deviation: float = 0.5
@@ -198,7 +202,8 @@ def summarise(rollouts: list[Rollout], layout: Layout, reference: Rollout, confi
     if not rollouts:
         raise MshumanError("no rollout to analyse")
     grid = percent_grid(cfg.n_points)
-    ev_kw = {"min_stance_s": cfg.min_stance_s, "min_swing_s": cfg.min_swing_s, "max_deviation": cfg.max_cycle_deviation}
+    ev_kw = {"min_stance_s": cfg.min_stance_s, "min_swing_s": cfg.min_swing_s, "max_deviation": cfg.max_cycle_deviation,
+             "force_threshold": cfg.contact_force_n}
     events = [detect_events(r, **ev_kw) for r in rollouts]
     ref_events = detect_events(reference, **ev_kw)
     cut = cfg.cut_side

@@ -29,6 +29,9 @@ def register(sub) -> None:
     p.add_argument("--env", action="append", default=None, metavar="KEY=VALUE",
                    help="change a task setting of the run for the evaluation, dotted for nested ones; repeatable "
                    "(assist.strength=0: an assisted policy without its harness; max_cycles=3)")
+    p.add_argument("--contact-force", type=float, default=20.0, metavar="N",
+                   help="stance while the floor pushes on the foot with more than N newtons (default 20, as force "
+                   "plates are thresholded; 0: any contact)")
     g = p.add_argument_group("EMG")
     g.add_argument("--emg", default=None, metavar="FILE.csv", help="EMG envelopes: first column gait percent "
                    "or time, one column per muscle group (see docs/analysis.md)")
@@ -84,7 +87,7 @@ def cmd_analyze(args) -> int:
         print("mshuman analyze: --model/--model-file/--model-dir/--variant are ignored: a run uses the model of "
               "its config", file=sys.stderr)
     config = AnalysisConfig(group_side=args.side, emg_side=args.side, onoff_threshold=args.onoff_threshold,
-                            dtw_window=args.dtw_window)
+                            dtw_window=args.dtw_window, contact_force_n=args.contact_force)
     video = VideoConfig(width=args.width, height=args.height, fps=args.fps, max_seconds=args.video_seconds,
                         view=args.view, strip_poses=args.strip_poses, tendons=not args.no_tendons)
     files = analyze(args.run, args.out, policy=args.policy, episodes=args.episodes, seed=args.seed, emg=args.emg,

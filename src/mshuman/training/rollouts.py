@@ -45,6 +45,7 @@ class _Probe:
                 if gid >= 0:
                     self.side_of_geom[gid] = k
         self.is_floor = (m.geom_type == mujoco.mjtGeom.mjGEOM_PLANE) & (m.geom_bodyid == 0)
+        self._wrench = np.zeros(6)
 
     def excitation(self, data: mujoco.MjData) -> np.ndarray:
         return data.ctrl[self.muscle_ids].copy()
@@ -65,6 +66,20 @@ class _Probe:
         sides = self.side_of_geom[other]
         out[0] = bool(np.any(sides == 0))
         out[1] = bool(np.any(sides == 1))
+        return out
+
+    def foot_forces(self, data: mujoco.MjData) -> np.ndarray:
+        """(2,) normal force (N) of the floor on the right and left foot geoms, summed over their contacts."""
+        out = np.zeros(2)
+        n = data.ncon
+        if n == 0:
+            return out
+        g = data.contact.geom[:n]
+        f1, f2 = self.is_floor[g[:, 0]], self.is_floor[g[:, 1]]
+        sides = self.side_of_geom[np.where(f1, g[:, 1], g[:, 0])]
+        for i in np.flatnonzero((f1 | f2) & (sides >= 0)):
+            mujoco.mj_contactForce(self.model, data, int(i), self._wrench)
+            out[sides[i]] += self._wrench[0]  # contact frame: normal first
         return out
 
 
@@ -155,7 +170,7 @@ def record_activations(env: gym.Env, policy_predict: Callable[[np.ndarray, bool]
 
 # ---- full per-step records -------------------------------------------------------------------------------
 ROLLOUT_KEYS = ("time", "qpos", "qvel", "ctrl", "act", "action", "reward", "reward_terms", "reference_qpos",
-                "foot_contact", "tracking_rms", "phase", "assist_force")
+                "foot_contact", "foot_force", "tracking_rms", "phase", "assist_force")
 
 
 def video_recorder(model: mujoco.MjModel, width: int = 480, height: int = 360, muscles: bool = False):
@@ -193,6 +208,7 @@ def rollout(env: gym.Env, predict: Predict, episodes: int = 1, seed: int = 0,
     ``reward_terms``    dict name -> (T,)   ``info["reward_terms"]``
     ``reference_qpos``  (T, nq)             the reference q^r at ``time``
     ``foot_contact``    (T, 2) bool         right, left foot geoms (profile ``foot_geoms``) touch the floor
+    ``foot_force``      (T, 2)              normal force of the floor on the right, left foot, N
     ``tracking_rms``    (T,)                ``info["tracking_error"]["joint_rms"]`` (rad; NaN if absent)
     ``phase``           (T,)                gait phase in [0, 1)
     ``assist_force``    (T,)                root-assist force / body weight (``info["root_assist"]``; 0 without)
@@ -235,6 +251,7 @@ def rollout(env: gym.Env, predict: Predict, episodes: int = 1, seed: int = 0,
                 rows["reference_qpos"].append(np.asarray(reference.qpos(t)) if reference is not None
                                               else np.full(base.model.nq, np.nan))
                 rows["foot_contact"].append(probe.foot_contacts(data))
+                rows["foot_force"].append(probe.foot_forces(data))
                 rows["tracking_rms"].append(float((info.get("tracking_error") or {}).get("joint_rms", np.nan)))
                 rows["phase"].append(float(info.get("phase", np.nan)))
                 rows["assist_force"].append(float((info.get("root_assist") or {}).get("force_bw", 0.0)))
