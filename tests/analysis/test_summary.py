@@ -89,3 +89,26 @@ def test_tracked_reference_needs_no_reference_events():
     assert result.joints["ankle_angle_r"].rms == pytest.approx(expected_rms_deg(0.25)[2], abs=1e-9)
     assert np.isnan(result.reference_gait["cadence"].mean)
     assert any("no complete gait cycle" in n for n in result.notes)
+
+
+def test_cycles_far_shorter_than_the_reference_are_not_a_gait():
+    from mshuman.analysis.summary import NoGaitCycleError
+
+    shuffle = rollout(cycles=8, label="dragging feet")
+    shuffle.time = shuffle.time / 4  # the same contact pattern four times as fast: strides of a quarter cycle
+    with pytest.raises(NoGaitCycleError, match=r"none of their 6 intervals lasts within ±50 % of the reference"):
+        summarise([shuffle], layout(), rollout(cycles=3, label="reference"))
+    # a real gait among them is kept, and the dropped intervals are said
+    result = summarise([rollout(cycles=4), shuffle], layout(), rollout(cycles=3, label="reference"))
+    assert result.n_cycles == 3
+    assert any("6 of 9 heel-strike intervals dropped" in n for n in result.notes)
+
+
+def test_gait_cycles_against_an_expected_duration():
+    from mshuman.analysis.gait import gait_cycles
+
+    time = np.arange(200) * 0.01
+    strikes = np.arange(0, 200, 20)  # every 0.2 s
+    assert gait_cycles(strikes, time) == [(int(a), int(a) + 20) for a in strikes[:-1]]  # self-consistent
+    assert gait_cycles(strikes, time, expected=1.0) == []
+    assert len(gait_cycles(strikes, time, expected=0.25)) == 9  # within 50 % of 0.25 s

@@ -80,15 +80,17 @@ def toe_offs(contact: np.ndarray, min_stance: int = 1, min_swing: int = 1) -> np
     return np.flatnonzero(~flags[1:] & flags[:-1]) + 1
 
 
-def gait_cycles(strikes: np.ndarray, time: np.ndarray, max_deviation: float = 0.5) -> list[tuple[int, int]]:
-    """Cycles (start, end) between consecutive heel strikes, without those whose duration deviates from the
-    median cycle duration by more than ``max_deviation`` (fraction)."""
+def gait_cycles(strikes: np.ndarray, time: np.ndarray, max_deviation: float = 0.5,
+                expected: float | None = None) -> list[tuple[int, int]]:
+    """Cycles (start, end) between consecutive heel strikes, without those whose duration deviates by more
+    than ``max_deviation`` (fraction) from ``expected`` (s; the reference's cycle) when given, else from the
+    median of the cycles themselves."""
     pairs = [(int(a), int(b)) for a, b in pairwise(strikes)]
     if not pairs:
         return []
     durations = np.array([time[b] - time[a] for a, b in pairs])
-    median = np.median(durations)
-    return [p for p, d in zip(pairs, durations) if abs(d - median) <= max_deviation * median]
+    typical = float(expected) if expected else float(np.median(durations))
+    return [p for p, d in zip(pairs, durations) if abs(d - typical) <= max_deviation * typical]
 
 
 @dataclass
@@ -102,10 +104,12 @@ class GaitEvents:
 
 
 def detect_events(rollout: Rollout, min_stance_s: float = 0.05, min_swing_s: float = 0.05,
-                  max_deviation: float = 0.5, force_threshold: float = 0.0) -> GaitEvents:
+                  max_deviation: float = 0.5, force_threshold: float = 0.0,
+                  expected_cycle_s: float | None = None) -> GaitEvents:
     """Heel strikes, toe-offs and gait cycles of both feet (durations in s) from the foot forces of the
     rollout above ``force_threshold`` (N) when it has them and the threshold is positive, else from
-    ``rollout.contact``."""
+    ``rollout.contact``. With ``expected_cycle_s`` (the reference's cycle), a cycle counts only within
+    ``max_deviation`` of it: heel strikes every 0.2 s of a foot dragging over the floor are not a gait."""
     on = max(1, round(min_stance_s / rollout.dt))
     off = max(1, round(min_swing_s / rollout.dt))
     raw = rollout.contact
@@ -114,7 +118,7 @@ def detect_events(rollout: Rollout, min_stance_s: float = 0.05, min_swing_s: flo
     contact = np.stack([clean_contact(raw[:, k], on, off) for k in range(2)], axis=1)
     strikes = {s: heel_strikes(contact[:, k], on, off) for k, s in enumerate(SIDES)}
     offs = {s: toe_offs(contact[:, k], on, off) for k, s in enumerate(SIDES)}
-    cycles = {s: gait_cycles(strikes[s], rollout.time, max_deviation) for s in SIDES}
+    cycles = {s: gait_cycles(strikes[s], rollout.time, max_deviation, expected_cycle_s) for s in SIDES}
     return GaitEvents(contact=contact, strikes=strikes, toe_offs=offs, cycles=cycles)
 
 

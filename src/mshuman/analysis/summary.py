@@ -57,7 +57,8 @@ class AnalysisConfig:
             gait labs threshold force-plate signals the same way, typically at 10-50 N), for rollouts that
             recorded foot forces; otherwise any contact counts. 0: any contact.
         min_stance_s, min_swing_s: contact and swing phases shorter than this (s) are flicker.
-        max_cycle_deviation: cycles whose duration differs from the median by more (fraction) are dropped.
+        max_cycle_deviation: cycles whose duration differs from the reference's cycle by more (fraction) are
+            dropped (from the median of the rollouts' own cycles when the reference has no cycle).
         onoff_threshold: "on" at or above this fraction of the peak (EMG timing agreement).
         dtw_window: Sakoe-Chiba band half-width for DTW, % of the cycle (None: unconstrained).
         emg_side: leg whose muscles EMG columns map to when a target names no side.
@@ -204,17 +205,30 @@ def summarise(rollouts: list[Rollout], layout: Layout, reference: Rollout, confi
     grid = percent_grid(cfg.n_points)
     ev_kw = {"min_stance_s": cfg.min_stance_s, "min_swing_s": cfg.min_swing_s, "max_deviation": cfg.max_cycle_deviation,
              "force_threshold": cfg.contact_force_n}
-    events = [detect_events(r, **ev_kw) for r in rollouts]
     ref_events = detect_events(reference, **ev_kw)
     cut = cfg.cut_side
+    ref_durations = [reference.time[b] - reference.time[a] for a, b in ref_events.cycles[cut]]
+    expected = float(np.median(ref_durations)) if ref_durations else None
+    events = [detect_events(r, **ev_kw, expected_cycle_s=expected) for r in rollouts]
     notes = []
     n_cycles = sum(len(e.cycles[cut]) for e in events)
+    strikes = sum(len(e.strikes[cut]) for e in events)
+    intervals = sum(max(len(e.strikes[cut]) - 1, 0) for e in events)
     if n_cycles == 0:
-        strikes = sum(len(e.strikes[cut]) for e in events)
+        side = "right" if cut == "r" else "left"
+        if intervals and expected:
+            raise NoGaitCycleError(
+                f"no gait cycle in {len(rollouts)} rollout(s): {strikes} heel strikes of the {side} foot, but none "
+                f"of their {intervals} intervals lasts within ±{100 * cfg.max_cycle_deviation:.0f} % of the "
+                f"reference's cycle ({expected:.2f} s): the feet touch down, the body does not walk")
         raise NoGaitCycleError(
             f"no complete gait cycle in {len(rollouts)} rollout(s): {strikes} heel strike(s) of the "
-            f"{'right' if cut == 'r' else 'left'} foot detected (a cycle needs two). The policy may fall before "
+            f"{side} foot detected (a cycle needs two). The policy may fall before "
             "a full stride; try more or longer episodes, or check the rollouts' foot contact flags")
+    if intervals > n_cycles:
+        notes.append(f"{intervals - n_cycles} of {intervals} heel-strike intervals dropped: outside "
+                     f"±{100 * cfg.max_cycle_deviation:.0f} % of the reference's cycle"
+                     + (f" ({expected:.2f} s)" if expected else " (the median cycle)"))
     for i, e in enumerate(events):
         if not e.cycles[cut]:
             notes.append(f"rollout {i} ({rollouts[i].n_steps} steps) holds no complete gait cycle")
