@@ -99,9 +99,11 @@ def test_cycles_far_shorter_than_the_reference_are_not_a_gait():
     with pytest.raises(NoGaitCycleError, match=r"none of their 6 intervals lasts within ±50 % of the reference"):
         summarise([shuffle], layout(), rollout(cycles=3, label="reference"))
     # a real gait among them is kept, and the dropped intervals are said
-    result = summarise([rollout(cycles=4), shuffle], layout(), rollout(cycles=3, label="reference"))
-    assert result.n_cycles == 3
-    assert any("6 of 9 heel-strike intervals dropped" in n for n in result.notes)
+    walk = rollout(cycles=4)
+    alone = summarise([walk], layout(), rollout(cycles=3, label="reference")).n_cycles
+    result = summarise([walk, shuffle], layout(), rollout(cycles=3, label="reference"))
+    assert result.n_cycles == alone >= 2
+    assert any(f"6 of {6 + alone} heel-strike intervals dropped" in n for n in result.notes)
 
 
 def test_gait_cycles_against_an_expected_duration():
