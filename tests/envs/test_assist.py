@@ -41,11 +41,12 @@ def test_gains_and_applied_wrench(model_name, request):
     u, m = env.unwrapped, env.unwrapped.model
     h, dofs = u.assist, u.joints.root_dofs
     omega = 2 * math.pi * 3.0
-    assert h.kp == pytest.approx(0.5 * m.dof_M0[dofs] * omega ** 2)
-    assert h.kd == pytest.approx(0.5 * 2 * 0.8 * omega * m.dof_M0[dofs])
-    assert m.dof_damping[dofs] == pytest.approx(h.kd)  # the -b q̇ half, integrated implicitly by MuJoCo
+    assert h.kp == pytest.approx(0.5 * m.dof_M0[h.dofs] * omega ** 2)
+    assert h.kd == pytest.approx(0.5 * 2 * 0.8 * omega * m.dof_M0[h.dofs])
+    assert m.dof_damping[h.dofs] == pytest.approx(h.kd)  # the -b q̇ half, integrated implicitly by MuJoCo
     # translational root inertia is the whole body's mass
-    assert m.dof_M0[dofs][h._translational] == pytest.approx(float(m.body_subtreemass[0]), rel=1e-9)
+    assert sorted(h.dofs) == sorted(dofs) and h.n_translational == 3
+    assert m.dof_M0[h.dofs[:3]] == pytest.approx(float(m.body_subtreemass[0]), rel=1e-9)
     # a state displaced from the reference: the applied force is k e + b q̇^r on the root dofs only
     env.reset(seed=0, options={"phase": 0.3})
     qref, vref = u._ref_now
@@ -55,11 +56,11 @@ def test_gains_and_applied_wrench(model_name, request):
     vertical = u.joints.root_vertical
     d.qpos[vertical] -= 0.05
     h.apply(d, qref, vref)
-    expected = h.kd * vref[dofs]
+    expected = h.kd * vref[h.dofs]
     # the vertical dof gets the extra +k * 0.05 m, the others only the feed-forward damping term
-    diff = d.qfrc_applied[dofs] - expected
+    diff = d.qfrc_applied[h.dofs] - expected
     i_vert = int(np.argmax(np.abs(diff)))
-    assert h._translational[i_vert]
+    assert i_vert < h.n_translational
     assert diff[i_vert] == pytest.approx(h.kp[i_vert] * 0.05, rel=1e-6)
     assert np.delete(diff, i_vert) == pytest.approx(0.0, abs=1e-6 * h.kp.max())
     others = np.setdiff1d(np.arange(m.nv), dofs)

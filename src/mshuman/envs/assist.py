@@ -55,64 +55,66 @@ class RootHarness:
             raise MshumanError(f"assist.weight_support is a fraction of body weight in [0, 1], got {config.weight_support}")
         self.config = config
         self.enabled = config.strength > 0 or config.weight_support > 0
-        self.dofs = np.asarray(root_dofs, dtype=int)
+        # root dofs, translations first: a free joint's order already; six scalar joints: slides, then hinges
+        dofs = np.asarray(root_dofs, dtype=int)
+        joints = model.dof_jntid[dofs]
+        free = model.jnt_type[joints] == mujoco.mjtJoint.mjJNT_FREE
+        if free.any():
+            self._quat = int(model.jnt_qposadr[joints[0]]) + 3
+            self._q = np.arange(self._quat - 3, self._quat)  # world translation; rotations via the quaternion
+            self.n_translational = 3
+            up = 2
+        else:
+            slide = model.jnt_type[joints] == mujoco.mjtJoint.mjJNT_SLIDE
+            dofs, joints = np.concatenate([dofs[slide], dofs[~slide]]), np.concatenate([joints[slide], joints[~slide]])
+            self._quat = -1
+            self._q = np.asarray(model.jnt_qposadr[joints], dtype=int)
+            self.n_translational = int(slide.sum())
+            data = mujoco.MjData(model)
+            mujoco.mj_kinematics(model, data)
+            up = int(np.argmax(np.abs(data.xaxis[joints[:self.n_translational], 2])))  # the slide along world z
+        self.dofs = dofs
         omega = 2.0 * math.pi * config.frequency_hz
-        inertia = np.asarray(model.dof_M0[self.dofs], dtype=float)
+        inertia = np.asarray(model.dof_M0[dofs], dtype=float)
         self.kp = config.strength * inertia * omega ** 2
         self.kd = config.strength * 2.0 * config.damping_ratio * omega * inertia
         if self.enabled:  # the -b q̇ half of the damping goes into the model, where Euler integrates it implicitly
-            model.dof_damping[self.dofs] += self.kd
+            model.dof_damping[dofs] += self.kd
         self.weight = float(model.body_subtreemass[0]) * float(np.linalg.norm(model.opt.gravity))
-        # per root dof: its qpos address (scalar joints), or the free joint's quaternion address
-        joints = model.dof_jntid[self.dofs]
-        free = [int(j) for j in joints if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
-        self._quat = int(model.jnt_qposadr[free[0]]) + 3 if free else -1
-        if free:  # dofs: 3 world translations (qpos adr..adr+3), then 3 local rotations (the quaternion)
-            self._trans_q = np.arange(self._quat - 3, self._quat)
-            self._scalar_q = np.zeros(0, dtype=int)
-        else:
-            self._trans_q = np.zeros(0, dtype=int)
-            self._scalar_q = np.asarray(model.jnt_qposadr[joints], dtype=int)
-        if free:
-            self._translational = np.arange(len(self.dofs)) < 3
-            up = np.arange(len(self.dofs)) == 2
-        else:  # six scalar joints: the slides translate; the one along world z carries the weight support
-            data = mujoco.MjData(model)
-            mujoco.mj_kinematics(model, data)
-            self._translational = model.jnt_type[joints] == mujoco.mjtJoint.mjJNT_SLIDE
-            up = self._translational & (np.abs(data.xaxis[joints, 2]) > 0.99)
-        self._support = np.where(up, config.weight_support * self.weight, 0.0)
-        self._err = np.zeros(len(self.dofs))
-        self._quat_err = np.zeros(3)
-        self.force = np.zeros(len(self.dofs))
+        self._support = np.zeros(len(dofs))
+        self._support[up] = config.weight_support * self.weight
+        self._err = np.zeros(len(dofs))
+        self.force = np.zeros(len(dofs))
+        self._force_part, self._torque_part = self.force[:self.n_translational], self.force[self.n_translational:]
+        self._clear()
+
+    def _clear(self) -> None:
         self._sum_force = self._peak_force = self._sum_torque = 0.0
         self._n = 0
 
     def reset(self, data: mujoco.MjData) -> None:
         data.qfrc_applied[self.dofs] = 0.0
         self.force[:] = 0.0
-        self._sum_force = self._peak_force = self._sum_torque = 0.0
-        self._n = 0
+        self._clear()
 
     def apply(self, data: mujoco.MjData, qref: np.ndarray, vref: np.ndarray) -> None:
         """Write the harness wrench for the current state into ``data.qfrc_applied`` (root dofs only)."""
         q, e = data.qpos, self._err
         if self._quat >= 0:  # free root: world translation, rotation from current to reference (local frame)
-            e[:3] = qref[self._trans_q] - q[self._trans_q]
+            np.subtract(qref[self._q], q[self._q], out=e[:3])
             a = self._quat
-            mujoco.mju_subQuat(self._quat_err, qref[a:a + 4], q[a:a + 4])
-            e[3:] = self._quat_err
+            mujoco.mju_subQuat(e[3:], qref[a:a + 4], q[a:a + 4])
         else:
-            np.subtract(qref[self._scalar_q], q[self._scalar_q], out=e)
+            np.subtract(qref[self._q], q[self._q], out=e)
         np.multiply(self.kp, e, out=self.force)
         self.force += self.kd * vref[self.dofs]
         self.force += self._support
         data.qfrc_applied[self.dofs] = self.force  # + the damping -b q̇, which MuJoCo applies (dof_damping)
         self.force -= self.kd * data.qvel[self.dofs]  # the whole wrench, for the report
-        f = float(np.linalg.norm(self.force[self._translational]))
+        f = math.sqrt(float(self._force_part @ self._force_part))
         self._sum_force += f
         self._peak_force = max(self._peak_force, f)
-        self._sum_torque += float(np.linalg.norm(self.force[~self._translational]))
+        self._sum_torque += math.sqrt(float(self._torque_part @ self._torque_part))
         self._n += 1
 
     def step_info(self) -> dict[str, float]:
@@ -121,6 +123,5 @@ class RootHarness:
         n = max(self._n, 1)
         info = {"force": self._sum_force / n, "torque": self._sum_torque / n, "peak_force": self._peak_force,
                 "force_bw": self._sum_force / n / self.weight}
-        self._sum_force = self._peak_force = self._sum_torque = 0.0
-        self._n = 0
+        self._clear()
         return info
