@@ -53,34 +53,21 @@ class _Probe:
     def activation(self, data: mujoco.MjData) -> np.ndarray:
         return data.act[self.act_adr].copy() if self.has_act else data.ctrl[self.muscle_ids].copy()
 
-    def foot_contacts(self, data: mujoco.MjData) -> np.ndarray:
-        """(2,) bool: right, left foot geoms touching the floor."""
-        out = np.zeros(2, dtype=bool)
+    def feet(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+        """((2,) bool, (2,) N): whether the right, left foot geoms touch the floor, and the floor's normal force
+        on them summed over their contacts."""
+        touch, force = np.zeros(2, dtype=bool), np.zeros(2)
         n = data.ncon
         if n == 0:
-            return out
-        g = data.contact.geom[:n]
-        g1, g2 = g[:, 0], g[:, 1]
-        f1, f2 = self.is_floor[g1], self.is_floor[g2]
-        other = np.where(f1, g2, g1)[f1 | f2]
-        sides = self.side_of_geom[other]
-        out[0] = bool(np.any(sides == 0))
-        out[1] = bool(np.any(sides == 1))
-        return out
-
-    def foot_forces(self, data: mujoco.MjData) -> np.ndarray:
-        """(2,) normal force (N) of the floor on the right and left foot geoms, summed over their contacts."""
-        out = np.zeros(2)
-        n = data.ncon
-        if n == 0:
-            return out
+            return touch, force
         g = data.contact.geom[:n]
         f1, f2 = self.is_floor[g[:, 0]], self.is_floor[g[:, 1]]
         sides = self.side_of_geom[np.where(f1, g[:, 1], g[:, 0])]
         for i in np.flatnonzero((f1 | f2) & (sides >= 0)):
+            touch[sides[i]] = True
             mujoco.mj_contactForce(self.model, data, int(i), self._wrench)
-            out[sides[i]] += self._wrench[0]  # contact frame: normal first
-        return out
+            force[sides[i]] += self._wrench[0]  # contact frame: normal first
+        return touch, force
 
 
 def _probe(env: gym.Env) -> _Probe:
@@ -250,8 +237,9 @@ def rollout(env: gym.Env, predict: Predict, episodes: int = 1, seed: int = 0,
                     terms.setdefault(name, []).append(float(v))
                 rows["reference_qpos"].append(np.asarray(reference.qpos(t)) if reference is not None
                                               else np.full(base.model.nq, np.nan))
-                rows["foot_contact"].append(probe.foot_contacts(data))
-                rows["foot_force"].append(probe.foot_forces(data))
+                touch, force = probe.feet(data)
+                rows["foot_contact"].append(touch)
+                rows["foot_force"].append(force)
                 rows["tracking_rms"].append(float((info.get("tracking_error") or {}).get("joint_rms", np.nan)))
                 rows["phase"].append(float(info.get("phase", np.nan)))
                 rows["assist_force"].append(float((info.get("root_assist") or {}).get("force_bw", 0.0)))
