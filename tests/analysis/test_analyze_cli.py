@@ -70,16 +70,15 @@ def test_real_training_rollouts_become_analysis_rollouts(myofullbody):
 
 
 def test_env_settings_of_the_evaluation_parse_nested_and_reject_bad_items():
-    from mshuman.cli.analysis_commands import _env_settings
     from mshuman.models import MshumanError
-    from mshuman.training.rollouts import _merged
+    from mshuman.training.config import TrainConfig
+    from mshuman.training.rollouts import task_settings
 
-    settings = _env_settings(["assist.strength=0", "max_cycles=2", "assist.frequency_hz=3.5"])
-    assert settings == {"assist": {"strength": 0, "frequency_hz": 3.5}, "max_cycles": 2}
     # merged into a run's own settings field by field: the run's weight support survives
-    run = {"assist": {"strength": 1, "weight_support": 0.2}, "random_start": True}
-    assert _merged(run, settings) == {"assist": {"strength": 0, "frequency_hz": 3.5, "weight_support": 0.2},
-                                      "random_start": True, "max_cycles": 2}
-    assert _env_settings(None) is None
+    run = TrainConfig(env_kwargs={"assist": {"strength": 1, "weight_support": 0.2}, "random_start": True})
+    changed = task_settings(run, ["assist.strength=0", "max_cycles=2", "assist.frequency_hz=3.5"])
+    assert changed.env_kwargs == {"assist": {"strength": 0, "frequency_hz": 3.5, "weight_support": 0.2},
+                                  "random_start": True, "max_cycles": 2}
+    assert task_settings(TrainConfig(), ["assist.strength=0"]).env_kwargs == {"assist": {"strength": 0}}
     with pytest.raises(MshumanError, match="KEY=VALUE"):
-        _env_settings(["assist.strength"])
+        task_settings(run, ["assist.strength"])

@@ -15,7 +15,6 @@ floor).
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -48,14 +47,14 @@ def resolve_emg(emg: EmgData, model: mujoco.MjModel, profile: Profile, side: str
     return targets
 
 
-def _policy_rollouts(run: Path, episodes: int, seed: int, progress: bool, env_kwargs: dict | None = None):
-    """(model, profile, reference, rollouts, label, muscle_ids) of a trained run (its task, updated by
-    ``env_kwargs``)."""
+def _policy_rollouts(run: Path, episodes: int, seed: int, progress: bool, settings: list[str] | None = None):
+    """(model, profile, reference, rollouts, label, muscle_ids) of a trained run (its task, with ``settings``
+    changed)."""
     try:
         from mshuman.training import load_policy, rollout
     except ImportError as exc:
         raise MshumanError(f"this build has no training package ({exc}); use --policy reference") from exc
-    env, predict = load_policy(run, env_kwargs=env_kwargs)
+    env, predict = load_policy(run, settings=settings)
     base = env.unwrapped
     model = base.model
     profile = base.profile if hasattr(base, "profile") else base.loaded.profile
@@ -82,7 +81,7 @@ def analyze(run: str | Path | None, out: str | Path, *, policy: str = "run", epi
             seconds: float | None = None, config: AnalysisConfig | None = None,
             video_config: VideoConfig | None = None, video: bool = True, contact_tolerance: float = 0.01,
             reference_cycles: int = 3, command: str | None = None, progress: bool = True,
-            env_kwargs: dict | None = None) -> dict[str, Path]:
+            settings: list[str] | None = None) -> dict[str, Path]:
     """Analyse a run (or the reference, ``policy="reference"``) and write the report into ``out``.
 
     Args:
@@ -97,8 +96,9 @@ def analyze(run: str | Path | None, out: str | Path, *, policy: str = "run", epi
         contact_tolerance: foot-floor distance (m) counted as contact in kinematic playback.
         reference_cycles: cycles of the reference playback the reference curves are averaged over.
         command: the command line, recorded in the report.
-        env_kwargs: task settings changed for the evaluation of a run, nested dicts merged into the run's
-            (``{"assist": {"strength": 0}}``: an assisted policy without its harness).
+        settings: task settings of the run changed for the evaluation, ``KEY=VALUE`` items
+            (``assist.strength=0``: an assisted policy without its harness;
+            :func:`mshuman.training.rollouts.task_settings`).
 
     Returns: file key -> path of every file written (see :data:`mshuman.analysis.report.REPORT_FILES`).
     """
@@ -115,10 +115,10 @@ def analyze(run: str | Path | None, out: str | Path, *, policy: str = "run", epi
         if not run.is_dir():
             raise MshumanError(f"run directory {run} does not exist")
         model, profile, reference, rollouts, label, muscle_ids = _policy_rollouts(run, episodes, seed, progress,
-                                                                                  env_kwargs)
+                                                                                  settings)
         meta.update(run=str(run), policy="trained policy", episodes=str(episodes), seed=str(seed))
-        if env_kwargs:
-            meta["task settings changed for the evaluation"] = json.dumps(env_kwargs)
+        if settings:
+            meta["task settings changed for the evaluation"] = ", ".join(settings)
     else:
         from mshuman.models import load_model
         from mshuman.motion import default_reference

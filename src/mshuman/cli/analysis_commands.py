@@ -57,26 +57,6 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_analyze)
 
 
-def _env_settings(items: list[str] | None) -> dict | None:
-    """``--env a.b=1`` items as nested dicts ({"a": {"b": 1}}); values parsed like ``train --set``."""
-    if not items:
-        return None
-    from mshuman.models import MshumanError
-    from mshuman.training.config import parse_value
-
-    out: dict = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise MshumanError(f"--env {item!r}: expected KEY=VALUE (e.g. assist.strength=0)")
-        *groups, last = key.strip().split(".")
-        target = out
-        for g in groups:
-            target = target.setdefault(g, {})
-        target[last] = parse_value(value.strip())
-    return out
-
-
 def cmd_analyze(args) -> int:
     from mshuman.analysis.run import analyze
     from mshuman.analysis.summary import AnalysisConfig
@@ -93,7 +73,7 @@ def cmd_analyze(args) -> int:
     files = analyze(args.run, args.out, policy=args.policy, episodes=args.episodes, seed=args.seed, emg=args.emg,
                     emg_map=args.emg_map, loaded=loaded, seconds=args.seconds, config=config, video_config=video,
                     video=not args.no_video, command="mshuman " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
-                    env_kwargs=_env_settings(args.env))
+                    settings=args.env)
     summary = json.loads(files["metrics"].read_text())
     if args.json:
         print(json.dumps(summary, indent=2))

@@ -258,7 +258,8 @@ def rollout(env: gym.Env, predict: Predict, episodes: int = 1, seed: int = 0,
 
 
 # ---- loading a trained policy ------------------------------------------------------------------------------
-def load_policy(run_dir: str | Path, stage: str | None = None, device: str = "cpu", env_kwargs: dict | None = None):
+def load_policy(run_dir: str | Path, stage: str | None = None, device: str = "cpu", env_kwargs: dict | None = None,
+                settings: list[str] | None = None):
     """The run's task in its action representation, and a deterministic ``predict(obs) -> action``.
 
     Args:
@@ -266,9 +267,10 @@ def load_policy(run_dir: str | Path, stage: str | None = None, device: str = "cp
         stage: the stage to load (``collect`` or ``train``); default the last one with a model (its final
             model, else its latest checkpoint).
         device: torch device for the policy.
-        env_kwargs: extra keywords for ``gymnasium.make`` (e.g. ``render_mode="rgb_array"``), merged into the
-            run's own: a dict updates a nested setting field by field (``{"assist": {"strength": 0}}`` keeps
-            the run's other assist settings).
+        env_kwargs: extra keywords for ``gymnasium.make`` (e.g. ``render_mode="rgb_array"``), replacing the
+            run's own of the same name.
+        settings: task settings changed for this evaluation, ``KEY=VALUE`` with dotted keys for nested ones
+            (``assist.strength=0`` keeps the run's other assist settings): :func:`task_settings`.
 
     Returns ``(env, predict)``; ``env.unwrapped`` is the task, ``env`` the representation wrapper.
     """
@@ -279,8 +281,10 @@ def load_policy(run_dir: str | Path, stage: str | None = None, device: str = "cp
     run = RunDirectory.open(run_dir)
     name, model_path = run.policy_file(stage)
     config = run.config()
+    if settings:
+        config = task_settings(config, settings)
     if env_kwargs:
-        config.env_kwargs = _merged(config.env_kwargs, env_kwargs)
+        config.env_kwargs = {**config.env_kwargs, **env_kwargs}
     task = make_task(config)
     env = load_representation(task, run.stage_dir(name) / "representation")
     sac = _load_sac(model_path, device)
@@ -296,12 +300,12 @@ def load_policy(run_dir: str | Path, stage: str | None = None, device: str = "cp
     return env, predict
 
 
-def _merged(base: dict, update: dict) -> dict:
-    """``base`` updated by ``update``, nested dicts merged key by key."""
-    out = dict(base)
-    for key, value in update.items():
-        out[key] = _merged(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
-    return out
+def task_settings(config, items: list[str]):
+    """``config`` (a ``TrainConfig``) with ``KEY=VALUE`` task settings applied to its ``env_kwargs`` the way
+    ``train --set env_kwargs.KEY=VALUE`` does (dotted keys reach nested settings, values parsed as JSON)."""
+    from mshuman.training.config import apply_overrides
+
+    return apply_overrides(config, [f"env_kwargs.{item}" for item in items])
 
 
 def _load_sac(path: Path, device: str = "cpu"):
