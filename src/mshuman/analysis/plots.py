@@ -67,6 +67,18 @@ def _figure_legend(fig, axes, ncol: int | None = None):
     fig.legend(handles, labels, loc="upper center", ncol=ncol or len(labels), fontsize=8.5, frameon=False)
 
 
+def _leg_panels(axes, joints, lookup):
+    """(row, col, joint, side, ax, item) over the joint x leg grid (rows: joints, columns: right, left), with
+    ``item = lookup("<joint>_<side>")``; panels whose item is None are hidden."""
+    for row, joint in enumerate(joints):
+        for col, side in enumerate(("r", "l")):
+            item = lookup(f"{joint.name}_{side}")
+            if item is None:
+                axes[row, col].set_visible(False)
+                continue
+            yield row, col, joint, side, axes[row, col], item
+
+
 def plot_joint_angles(result: AnalysisResult, path: str | Path, dpi: int = 120) -> Path:
     """Sagittal hip, knee and ankle angles of both legs over the gait cycle: simulated mean ± std against the
     reference, RMS error and correlation in each panel. Rows: joints; columns: right, left leg."""
@@ -75,22 +87,16 @@ def plot_joint_angles(result: AnalysisResult, path: str | Path, dpi: int = 120) 
     specs = [s for s in SAGITTAL_JOINTS if any(f"{s.name}_{side}" in result.joints for side in ("r", "l"))]
     fig, axes = plt.subplots(len(specs), 2, figsize=(9.0, 2.6 * len(specs)), sharex=True, squeeze=False)
     cut = SIDE_NAMES[result.config.cut_side]
-    for row, spec in enumerate(specs):
-        for col, side in enumerate(("r", "l")):
-            ax = axes[row, col]
-            j = result.joints.get(f"{spec.name}_{side}")
-            if j is None:
-                ax.set_visible(False)
-                continue
-            _band(ax, result.percent, j.mean, j.std, color, f"{result.label} (mean ± std, {len(j.cycles)} cycles)")
-            ax.plot(result.percent, j.reference, label=_reference_label(result), **REFERENCE_STYLE)
-            _toe_off_marks(ax, result, side)
-            ax.set_title(f"{spec.label}, {SIDE_NAMES[side]} leg  (RMS {j.rms:.1f}°, r = {j.corr:.2f})", fontsize=9.5)
-            ax.set_ylabel(f"{spec.label.split()[-1]} (deg)")
-            ax.grid(alpha=0.3)
-            ax.set_xlim(0, 100)
-            if row == len(specs) - 1:
-                ax.set_xlabel(f"gait cycle (% from {cut} heel strike)")
+    for row, _, spec, side, ax, j in _leg_panels(axes, specs, result.joints.get):
+        _band(ax, result.percent, j.mean, j.std, color, f"{result.label} (mean ± std, {len(j.cycles)} cycles)")
+        ax.plot(result.percent, j.reference, label=_reference_label(result), **REFERENCE_STYLE)
+        _toe_off_marks(ax, result, side)
+        ax.set_title(f"{spec.label}, {SIDE_NAMES[side]} leg  (RMS {j.rms:.1f}°, r = {j.corr:.2f})", fontsize=9.5)
+        ax.set_ylabel(f"{spec.label.split()[-1]} (deg)")
+        ax.grid(alpha=0.3)
+        ax.set_xlim(0, 100)
+        if row == len(specs) - 1:
+            ax.set_xlabel(f"gait cycle (% from {cut} heel strike)")
     _figure_legend(fig, axes, ncol=2)
     fig.tight_layout(rect=(0, 0, 1, 1 - 0.45 / fig.get_figheight()))
     return _save(plt, fig, path, dpi)
@@ -146,22 +152,16 @@ def plot_joint_angles_over_time(rollout, layout, path: str | Path, dpi: int = 12
     fig, axes = plt.subplots(len(SAGITTAL_JOINTS), 2, figsize=(9, 6.5), sharex=True, squeeze=False)
     color = method_color(rollout.label)
     t = rollout.time - rollout.time[0]
-    for row, joint in enumerate(SAGITTAL_JOINTS):
-        for col, side in enumerate(("r", "l")):
-            ax = axes[row, col]
-            column = layout.joints.get(f"{joint.name}_{side}")
-            if column is None:
-                ax.set_visible(False)
-                continue
-            ax.plot(t, np.degrees(rollout.qpos[:, column]), color=color, linewidth=2.0, label=rollout.label)
-            if rollout.ref_qpos is not None:
-                ax.plot(t, np.degrees(rollout.ref_qpos[:, column]), label="reference", **REFERENCE_STYLE)
-            ax.set_title(f"{SIDE_NAMES[side]} {joint.label}", fontsize=10)
-            ax.grid(alpha=0.3)
-            if col == 0:
-                ax.set_ylabel("angle (deg)")
-            if row == len(SAGITTAL_JOINTS) - 1:
-                ax.set_xlabel("time since episode start (s)")
+    for row, col, joint, side, ax, column in _leg_panels(axes, SAGITTAL_JOINTS, layout.joints.get):
+        ax.plot(t, np.degrees(rollout.qpos[:, column]), color=color, linewidth=2.0, label=rollout.label)
+        if rollout.ref_qpos is not None:
+            ax.plot(t, np.degrees(rollout.ref_qpos[:, column]), label="reference", **REFERENCE_STYLE)
+        ax.set_title(f"{SIDE_NAMES[side]} {joint.label}", fontsize=10)
+        ax.grid(alpha=0.3)
+        if col == 0:
+            ax.set_ylabel("angle (deg)")
+        if row == len(SAGITTAL_JOINTS) - 1:
+            ax.set_xlabel("time since episode start (s)")
     _figure_legend(fig, axes)
     fig.tight_layout(rect=(0, 0, 1, 0.95))
     return _save(plt, fig, path, dpi)
