@@ -8,7 +8,7 @@ from mshuman.cli import main
 
 KEYS = {"model", "frame_skip", "raw_steps_per_s", "env_steps_per_s", "env_to_raw_ratio", "breakdown",
         "vector_scaling", "sac_env_steps_per_s", "memory_mb_per_env", "sac_update_cost", "sac_training",
-        "physics_settings", "machine"}
+        "physics_settings", "machine", "recipe_training"}
 
 
 @pytest.mark.slow
@@ -29,6 +29,11 @@ def test_bench_json_reports_all_figures(capsys, ms_human_dir, monkeypatch):
     assert r["memory_mb_per_env"] > 50
     assert all(c["seconds_per_update"] > 0 for c in r["sac_update_cost"])
     assert r["sac_training"][1]["update_to_data"] == pytest.approx(1 / 8)
+    rt = r["recipe_training"]  # a real `mshuman train` stage with 2 worker processes and 1 update per 64 steps
+    assert (rt["n_envs"], rt["env_steps_per_update"], rt["env_steps"]) == (2, 64, 2048)
+    assert rt["training_env_steps_per_s"] > 0 and rt["single_env_steps_per_s"] > 0
+    assert rt["training_to_envs_ratio"] == pytest.approx(
+        rt["training_env_steps_per_s"] / (2 * rt["single_env_steps_per_s"]))
     settings = {s["setting"]: s for s in r["physics_settings"]}
     assert settings["released (Euler, 100 it.)"]["accuracy_loss_deg"] == 0.0
     assert settings["released (Euler, 100 it.)"]["stable"]  # the released model stays stable from the start state

@@ -59,5 +59,26 @@ def test_table_is_mean_and_std_over_seeds_with_the_best_in_bold():
     md = markdown_table(rows)
     lines = md.splitlines()
     assert lines[0] == "| task | Ours (TSHT) | E2E | SAR |"  # the paper's column order, methods present only
-    assert lines[2] == "| Walking forward | **12.00 ± 2.00** | 2.00 ± 0.00 | 3.00 ± 0.00 |"
-    assert lines[3] == "| Prosthetic walking | — | 1.00 ± 0.00 | — |"
+    assert lines[2] == "| Walking forward | **12.00 ± 2.00** | 2.00 (1 seed) | 3.00 (1 seed) |"
+    assert lines[3] == "| Prosthetic walking | — | 1.00 (1 seed) | — |"
+
+
+def test_passive_and_random_are_columns_of_the_table_and_lines_of_the_curves(tmp_path):
+    runs = [_summary("walk", "tsht", 0, 10.0), _summary("walk", "tsht", 1, 14.0), _summary("walk", "e2e", 0, 2.0)]
+    runs[0].baselines = {"passive": {"return_mean": 30.0}, "random": {"return_mean": 1.0}}
+    runs[1].baselines = {"passive": {"return_mean": 34.0}, "random": {"return_mean": 3.0}}
+    rows = comparison_rows(runs)
+    passive = next(r for r in rows if r["method"] == "passive")
+    assert (passive["n_seeds"], passive["max_return_mean"], passive["max_return_std"]) == (2, 32.0, 2.0)
+    lines = markdown_table(rows).splitlines()
+    assert lines[0] == "| task | Ours (TSHT) | E2E | Passive (u = 0) | Random u |"
+    # the best trained method is bold, not the passive body that beats it
+    assert lines[2] == "| Walking forward | **12.00 ± 2.00** | 2.00 (1 seed) | 32.00 ± 2.00 | 2.00 ± 1.00 |"
+    assert any(line.startswith("Passive: every excitation zero") for line in lines)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from mshuman.analysis.comparison import plot_learning_curves
+
+    png = plot_learning_curves(runs, tmp_path / "curves.png")
+    assert png.stat().st_size > 1000

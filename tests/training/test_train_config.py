@@ -15,28 +15,30 @@ def test_paper_preset_is_the_papers_setting(task, m, n, net):
     cfg = preset("paper", task, "tsht")
     assert (cfg.collect_steps, cfg.train_steps, cfg.latent.dim) == (m, n, 50)
     assert cfg.sac.net_arch_pi == net and cfg.sac.net_arch_qf == net
-    # every other SAC parameter is SB3's default
+    # where the paper is silent, as the authors' public SB3 code runs MS-Human-700 (locomotionFull.json): 64 envs,
+    # SB3's one gradient step per vector step, lr 5e-4 linearly to 0, buffer 1e6; the rest SB3's defaults
+    assert (cfg.n_envs, cfg.update_schedule(), cfg.sac.learning_rate, cfg.sac.lr_schedule) == (64, (1, 1), 5e-4, "linear")
     import inspect
 
     from stable_baselines3 import SAC
 
     defaults = {k: v.default for k, v in inspect.signature(SAC.__init__).parameters.items()}
-    for key in ("learning_rate", "buffer_size", "learning_starts", "batch_size", "tau", "gamma", "train_freq",
-                "gradient_steps", "ent_coef"):
+    for key in ("buffer_size", "learning_starts", "batch_size", "tau", "gamma"):
         assert getattr(cfg.sac, key) == defaults[key], key
 
 
 def test_quick_preset_is_cheap_and_explicit():
     cfg = preset("quick", "walk", "e2e")
-    assert cfg.total_steps <= 10_000 and cfg.device == "cpu" and cfg.torch_threads == 1
-    assert cfg.sac.gradient_steps / cfg.sac.train_freq <= 0.25  # few updates per env step
-    assert cfg.record.steps <= 5000 and cfg.eval.episodes <= 3
+    assert cfg.total_steps <= 60_000 and cfg.device == "cpu" and cfg.torch_threads == 1
+    assert cfg.update_to_data_ratio <= 0.25  # few updates per env step
+    assert cfg.record.steps <= 10_000 and cfg.eval.episodes <= 5
 
 
 def test_overrides_reach_nested_fields_and_name_unknown_ones():
     cfg = apply_overrides(preset("quick"), ["sac.batch_size=128", "latent.kind=autoencoder", "env_kwargs.max_cycles=2",
                                             "sac.net_arch_pi=[64, 64]", "device=cuda"])
-    assert cfg.sac.batch_size == 128 and cfg.latent.kind == "autoencoder" and cfg.env_kwargs == {"max_cycles": 2}
+    assert cfg.sac.batch_size == 128 and cfg.latent.kind == "autoencoder" and cfg.env_kwargs["max_cycles"] == 2
+    assert cfg.env_kwargs["termination"] == {"max_tracking_rms": 0.15}  # the preset's own task settings stay
     assert cfg.sac.net_arch_pi == [64, 64] and cfg.device == "cuda"
     with pytest.raises(MshumanError, match="unknown setting 'batch'.*batch_size"):
         apply_overrides(cfg, ["sac.batch=1"])

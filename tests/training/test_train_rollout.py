@@ -56,8 +56,12 @@ def test_eval_command_reports_and_writes_a_video(trained_runs, capsys, tmp_path)
     res = json.loads(capsys.readouterr().out)
     assert {"returns", "lengths", "tracking_rms", "return_mean", "stage", "model"} <= set(res)
     assert len(res["returns"]) == 1 and res["lengths"][0] >= 1 and video.stat().st_size > 1000
+    # beside the policy, the passive and random policies on the same episode (the run's task settings, seed)
+    assert set(res["baselines"]) == {"passive", "random"}
+    assert all(len(b["returns"]) == 1 and b["lengths"][0] >= 1 for b in res["baselines"].values())
     assert main(["eval", str(run), "--episodes", "1", "--stage", "collect"]) == 0
-    assert "stage collect" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "stage collect" in text and "passive: mean return" in text and "random: mean return" in text
 
 
 @pytest.mark.slow
@@ -79,7 +83,8 @@ def test_demo_writes_its_outputs(tmp_path, capsys):
                        **best_model())
     for key in ("learning_curve", "joint_angles", "video"):
         assert (tmp_path / "demo" / summary[key].split("/")[-1]).stat().st_size > 1000, key
-    assert json.loads((tmp_path / "demo" / "summary.json").read_text())["env_steps"] == 192
+    saved = json.loads((tmp_path / "demo" / "summary.json").read_text())
+    assert saved["env_steps"] == 192 and set(saved["baselines"]) == {"passive", "random"}
     print_summary(summary)
     out = capsys.readouterr().out
-    assert summary["video"] in out and summary["joint_angles"] in out
+    assert summary["video"] in out and summary["joint_angles"] in out and "passive: return" in out

@@ -10,6 +10,7 @@ TINY = {
     "collect_steps": 96, "train_steps": 96, "record.steps": 96, "record.percentile": 0.0, "latent.dim": 6,
     "sac.learning_starts": 48, "sac.batch_size": 32, "sac.net_arch_pi": [32, 32], "sac.net_arch_qf": [32, 32],
     "eval.freq": 1_000_000, "eval.episodes": 1, "checkpoint_freq": 1_000_000, "latent.ae_max_epochs": 5,
+    "n_envs": 1, "vec_env": "dummy", "sac.env_steps_per_update": 8,
 }
 
 

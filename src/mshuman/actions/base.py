@@ -7,8 +7,12 @@ A representation maps the policy's action ``a`` to the muscle excitations ``u`` 
 * the wrapped task takes excitations in ``Box(0, 1, (n_muscles,))`` (the order of
   ``env.unwrapped.muscle_names``); every representation returns values in [0, 1].
 
-Per-muscle (and per-cluster) actions use the affine map ``u = (a + 1) / 2``; latent actions are decoded by
-the fitted decoder (see :mod:`mshuman.actions.latent`). ``decode`` works on batches ``(B, dim) -> (B, n)``;
+Per-muscle (and per-cluster) actions go through an *excitation mapping* (:data:`EXCITATION_MAPPINGS`,
+written once in :func:`excitation_from_action`): ``affine``, ``u = (a + 1) / 2`` (a = 0 drives every muscle
+at 0.5), or ``sigmoid``, ``u = 1 / (1 + exp(-5 (a - 0.5)))`` (a = 0 gives 0.076, a = -1 almost nothing, a = 1
+0.92: the action normalisation of the authors' public SB3 code for MS-Human-700, msgym's ``MuscleNormWrapper``).
+A representation records its mapping in ``representation.json``. Latent actions are decoded by the fitted
+decoder (see :mod:`mshuman.actions.latent`). ``decode`` works on batches ``(B, dim) -> (B, n)``;
 ``action`` (Gymnasium's hook) decodes one action and remembers it as ``last_excitation``.
 
 A saved representation is a directory holding ``representation.json`` (kind, dimensions, parameters and
@@ -32,9 +36,26 @@ from mshuman.models.errors import MshumanError
 META_FILE = "representation.json"
 
 
+EXCITATION_MAPPINGS = ("affine", "sigmoid")
+SIGMOID_GAIN, SIGMOID_CENTRE = 5.0, 0.5  # msgym's MuscleNormWrapper: sigmoid(5 (a - 0.5))
+
+
+def excitation_from_action(a: np.ndarray, mapping: str = "affine") -> np.ndarray:
+    """Excitations in [0, 1] from policy actions in [-1, 1] (module docstring).
+
+    ``affine``: ``clip((a + 1) / 2, 0, 1)``; ``sigmoid``: ``1 / (1 + exp(-5 (clip(a, -1, 1) - 0.5)))``.
+    """
+    a = np.asarray(a, dtype=np.float64)
+    if mapping == "affine":
+        return np.clip((a + 1.0) * 0.5, 0.0, 1.0)
+    if mapping == "sigmoid":
+        return 1.0 / (1.0 + np.exp(-SIGMOID_GAIN * (np.clip(a, -1.0, 1.0) - SIGMOID_CENTRE)))
+    raise MshumanError(f"unknown excitation mapping {mapping!r}; choose one of {', '.join(EXCITATION_MAPPINGS)}")
+
+
 def unit_from_symmetric(a: np.ndarray) -> np.ndarray:
-    """Map policy actions in [-1, 1] to [0, 1] (``(a + 1) / 2``), clipped."""
-    return np.clip((np.asarray(a, dtype=np.float64) + 1.0) * 0.5, 0.0, 1.0)
+    """Map policy actions in [-1, 1] to [0, 1] (``(a + 1) / 2``), clipped: the ``affine`` mapping."""
+    return excitation_from_action(a, "affine")
 
 
 def write_json_atomic(path: str | Path, obj: Any) -> Path:
@@ -87,7 +108,10 @@ class ActionRepresentation(gym.ActionWrapper):
 
     kind: ClassVar[str] = ""
 
-    def __init__(self, env: gym.Env, dim: int):
+    def __init__(self, env: gym.Env, dim: int, mapping: str | None = "affine"):
+        if mapping is not None and mapping not in EXCITATION_MAPPINGS:
+            raise MshumanError(f"unknown excitation mapping {mapping!r}; choose one of {', '.join(EXCITATION_MAPPINGS)}")
+        self.mapping = mapping
         super().__init__(env)
         self.muscle_names = task_muscles(env)
         self.n_muscles = len(self.muscle_names)
@@ -97,6 +121,11 @@ class ActionRepresentation(gym.ActionWrapper):
         self.last_excitation = np.zeros(self.n_muscles)
 
     # ---- mapping ------------------------------------------------------------------------------------
+    def to_excitation(self, actions: np.ndarray) -> np.ndarray:
+        """Per-muscle or per-cluster actions in [-1, 1] to [0, 1] with this representation's mapping (None for
+        the latent representation, whose decoder is its mapping)."""
+        return excitation_from_action(actions, self.mapping or "affine")
+
     @abstractmethod
     def decode(self, actions: np.ndarray) -> np.ndarray:
         """Excitations ``(B, n_muscles)`` in [0, 1] for policy actions ``(B, dim)`` in [-1, 1]."""
@@ -113,7 +142,8 @@ class ActionRepresentation(gym.ActionWrapper):
 
     def describe(self) -> dict:
         """Kind, dimensions and parameters (what ``representation.json`` holds, without the muscle list)."""
-        return {"kind": self.kind, "dim": self.dim, "n_muscles": self.n_muscles, **self.params()}
+        return {"kind": self.kind, "dim": self.dim, "n_muscles": self.n_muscles, "mapping": self.mapping,
+                **self.params()}
 
     def save(self, path: str | Path) -> Path:
         """Save into directory ``path`` (created); returns it. Files are replaced atomically."""
@@ -132,7 +162,7 @@ class ActionRepresentation(gym.ActionWrapper):
 
     @classmethod
     def _param_names(cls) -> tuple[str, ...]:
-        return ()
+        return ("mapping",)  # representations saved before mappings existed used "affine" (the default)
 
     @classmethod
     def load(cls, env: gym.Env, path: str | Path) -> ActionRepresentation:

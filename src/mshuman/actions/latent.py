@@ -342,7 +342,7 @@ class LatentActions(ActionRepresentation):
         if latent.n_muscles != n:
             raise MshumanError(f"the latent model decodes {latent.n_muscles} muscles, the task has {n}")
         self.latent = latent
-        super().__init__(env, dim=latent.dim)
+        super().__init__(env, dim=latent.dim, mapping=None)  # the decoder is the mapping
 
     def decode(self, actions: np.ndarray) -> np.ndarray:
         return self.latent.decode(actions)

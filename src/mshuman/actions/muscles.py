@@ -1,4 +1,4 @@
-"""``muscles``: one action per muscle, the raw excitations (the E2E action space)."""
+"""``muscles``: one action per muscle, mapped to its excitation (the E2E action space)."""
 
 from __future__ import annotations
 
@@ -8,18 +8,18 @@ import numpy as np
 from mshuman.actions.base import (
     ActionRepresentation,
     register_representation,
-    unit_from_symmetric,
 )
 
 
 @register_representation
 class MuscleActions(ActionRepresentation):
-    """Identity representation: ``u_i = (a_i + 1) / 2`` for every muscle ``i`` (dim = n_muscles)."""
+    """One action per muscle: ``u_i = mapping(a_i)`` for every muscle ``i`` (dim = n_muscles; mapping
+    ``affine`` or ``sigmoid``, :func:`~mshuman.actions.base.excitation_from_action`)."""
 
     kind = "muscles"
 
-    def __init__(self, env: gym.Env):
-        super().__init__(env, dim=env.action_space.shape[0])
+    def __init__(self, env: gym.Env, mapping: str = "affine"):
+        super().__init__(env, dim=env.action_space.shape[0], mapping=mapping)
 
     def decode(self, actions: np.ndarray) -> np.ndarray:
-        return unit_from_symmetric(actions)
+        return self.to_excitation(actions)

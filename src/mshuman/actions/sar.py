@@ -1,12 +1,13 @@
 """``sar``: SAR's blended action (Berg et al. 2023, "SynNoSyn"): the policy outputs a latent action ``z``
 (d values) and a per-muscle action ``a_m`` (n values); the task receives
 
-    u = clip(φ · D(z) + (1 − φ) · (a_m + 1) / 2, 0, 1)
+    u = clip(φ · D(z) + (1 − φ) · mapping(a_m), 0, 1)
 
 where ``D`` is the fitted ``pca-ica`` decoder (its output already clipped to [0, 1]) and ``φ`` the blend
 factor: the share of the task-general synergy pathway. SAR's code uses ``φ = 0.66``, our default. SAR
 blends in MyoSuite's normalised action space; mshuman's tasks take excitations in [0, 1], so the
-per-muscle action is mapped to [0, 1] first, like every other representation. The action vector is
+per-muscle action is mapped to [0, 1] first (``affine`` (a + 1) / 2 or ``sigmoid``), like every other
+representation. The action vector is
 ``[z (d), a_m (n)]`` (dim = d + n).
 """
 
@@ -20,7 +21,6 @@ import numpy as np
 from mshuman.actions.base import (
     ActionRepresentation,
     register_representation,
-    unit_from_symmetric,
 )
 from mshuman.actions.latent import LatentModel
 from mshuman.models.errors import MshumanError
@@ -34,7 +34,7 @@ class SarActions(ActionRepresentation):
 
     kind = "sar"
 
-    def __init__(self, env: gym.Env, latent: LatentModel, phi: float = SAR_PHI):
+    def __init__(self, env: gym.Env, latent: LatentModel, phi: float = SAR_PHI, mapping: str = "affine"):
         n = env.action_space.shape[0]
         if latent.n_muscles != n:
             raise MshumanError(f"the latent model decodes {latent.n_muscles} muscles, the task has {n}")
@@ -43,12 +43,12 @@ class SarActions(ActionRepresentation):
         self.latent = latent
         self.phi = float(phi)
         self.latent_dim = latent.dim
-        super().__init__(env, dim=latent.dim + n)
+        super().__init__(env, dim=latent.dim + n, mapping=mapping)
 
     def decode(self, actions: np.ndarray) -> np.ndarray:
         a = np.asarray(actions, dtype=np.float64)
         synergy = self.latent.decode(a[:, : self.latent_dim])
-        direct = unit_from_symmetric(a[:, self.latent_dim:])
+        direct = self.to_excitation(a[:, self.latent_dim:])
         return np.clip(self.phi * synergy + (1.0 - self.phi) * direct, 0.0, 1.0)
 
     def params(self) -> dict:
@@ -60,4 +60,4 @@ class SarActions(ActionRepresentation):
 
     @classmethod
     def _from_saved(cls, env: gym.Env, meta: dict, path: Path) -> SarActions:
-        return cls(env, LatentModel.load(path / "latent"), phi=meta["phi"])
+        return cls(env, LatentModel.load(path / "latent"), phi=meta["phi"], mapping=meta.get("mapping", "affine"))

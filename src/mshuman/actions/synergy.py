@@ -6,7 +6,9 @@ get one action; every other muscle (the limbs, and any torso muscle the profile 
 its own action. ``f_c`` assigns a cluster's action to each of its members, times a per-member weight
 (default 1 for every member, i.e. equal):
 
-    u_m = clip(w_m * u_c[owner(m)], 0, 1),   u_c = (a + 1) / 2 ∈ [0, 1]
+    u_m = clip(w_m * u_c[owner(m)], 0, 1),   u_c = mapping(a) ∈ [0, 1]
+
+(``mapping``: ``affine`` (a + 1) / 2 or ``sigmoid``, :func:`mshuman.actions.base.excitation_from_action`).
 
 Actions are ordered by the first muscle (in the task's muscle order) that uses them; ``action_names``
 names each action (the cluster name, or the muscle name for an individual muscle).
@@ -22,7 +24,6 @@ import numpy as np
 from mshuman.actions.base import (
     ActionRepresentation,
     register_representation,
-    unit_from_symmetric,
 )
 from mshuman.models.errors import MshumanError
 
@@ -35,12 +36,13 @@ class SynergyActions(ActionRepresentation):
         env: an mshuman task (``env.unwrapped.profile`` gives the clusters).
         weights: optional muscle -> weight of that member in its cluster (default 1.0 for all).
         clusters: optional cluster name -> muscles, overriding the profile's clusters.
+        mapping: action -> excitation mapping of the cluster actions (``affine`` or ``sigmoid``).
     """
 
     kind = "synergy"
 
     def __init__(self, env: gym.Env, weights: dict[str, float] | None = None,
-                 clusters: dict[str, list[str]] | None = None):
+                 clusters: dict[str, list[str]] | None = None, mapping: str = "affine"):
         names = list(env.unwrapped.muscle_names)
         if clusters is None:
             profile = getattr(env.unwrapped, "profile", None)
@@ -74,7 +76,7 @@ class SynergyActions(ActionRepresentation):
         self.action_names = action_names
         self.clusters = {c: [m for m in ms if m in index] for c, ms in clusters.items() if any(m in index for m in ms)}
         self._weight_overrides = {m: float(w) for m, w in (weights or {}).items()}
-        super().__init__(env, dim=len(action_names))
+        super().__init__(env, dim=len(action_names), mapping=mapping)
 
     def f_c(self, cluster_actions: np.ndarray) -> np.ndarray:
         """The paper's ``f_c``: excitations ``(B, n)`` from cluster actions ``u_c`` ``(B, dim)`` in [0, 1]."""
@@ -82,7 +84,7 @@ class SynergyActions(ActionRepresentation):
         return np.clip(u_c[..., self.owner] * self.weights, 0.0, 1.0)
 
     def decode(self, actions: np.ndarray) -> np.ndarray:
-        return self.f_c(unit_from_symmetric(actions))
+        return self.f_c(self.to_excitation(actions))
 
     def members(self, action: int | str) -> list[str]:
         """Muscles driven by one action (index or name)."""
@@ -95,4 +97,5 @@ class SynergyActions(ActionRepresentation):
 
     @classmethod
     def _from_saved(cls, env: gym.Env, meta: dict, path: Path) -> SynergyActions:
-        return cls(env, weights=meta.get("weights") or None, clusters=meta.get("clusters"))
+        return cls(env, weights=meta.get("weights") or None, clusters=meta.get("clusters"),
+                   mapping=meta.get("mapping", "affine"))

@@ -6,6 +6,11 @@ Inputs are run directories written by ``mshuman train`` / ``mshuman compare`` (t
 ``table.csv`` (one row per task and method: n_seeds, mean, std, the per-seed values) and
 ``learning_curves.png``. Colours per method come from :mod:`mshuman.analysis.style`, so a method has the
 same colour in every figure.
+
+Every table and figure carries the two baselines each run evaluated under its own task settings and
+evaluation seeds (``metrics.json["baselines"]``): a *passive* policy (zero excitation) and a *random* one
+(uniform excitations). They are extra columns of the table (rows ``passive`` / ``random`` in the CSV) and
+horizontal lines on the learning curves.
 """
 
 from __future__ import annotations
@@ -23,6 +28,8 @@ from mshuman.models.errors import MshumanError
 
 METHOD_ORDER = ("tsht", "e2e", "sar", "sar-ours")
 METHOD_TITLES = {"tsht": "Ours (TSHT)", "e2e": "E2E", "sar": "SAR", "sar-ours": "SAR-Ours"}
+BASELINE_ORDER = ("passive", "random")
+BASELINE_TITLES = {"passive": "Passive (u = 0)", "random": "Random u"}
 TASK_ORDER = ("walk", "exo", "prosthetic")
 TASK_TITLES = {"walk": "Walking forward", "exo": "Human-Exo interaction", "prosthetic": "Prosthetic walking"}
 CSV_FIELDS = ("task", "method", "n_seeds", "max_return_mean", "max_return_std", "final_return_mean",
@@ -45,6 +52,7 @@ class RunSummary:
     second_stage_at: int | None = None  # global env step where a two-stage method's second stage starts
     curve_steps: np.ndarray = field(default_factory=lambda: np.zeros(0))
     curve_returns: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    baselines: dict = field(default_factory=dict)  # passive/random -> {"return_mean", "length_mean", ...}
 
 
 def load_run(path: str | Path) -> RunSummary:
@@ -64,6 +72,7 @@ def load_run(path: str | Path) -> RunSummary:
         second_stage_at=_second_stage_at(metrics),
         curve_steps=np.array([r["env_steps"] for r in evals], dtype=float),
         curve_returns=np.array([r["return_mean"] for r in evals], dtype=float),
+        baselines=dict(metrics.get("baselines") or {}),
     )
 
 
@@ -98,16 +107,29 @@ def comparison_rows(runs: list[RunSummary]) -> list[dict]:
                 "model": ",".join(sorted({r.model for r in group})),
                 "values": ";".join(f"{v:.4g}" for v in vals),
             })
+        for name in BASELINE_ORDER:  # the same evaluation of the passive and random policies, per run
+            group = [r for r in runs if r.task == task and name in r.baselines]
+            if not group:
+                continue
+            vals = np.array([r.baselines[name]["return_mean"] for r in group], dtype=float)
+            rows.append({
+                "task": task, "method": name, "n_seeds": len(group),
+                "max_return_mean": float(vals.mean()), "max_return_std": float(vals.std(ddof=0)),
+                "final_return_mean": float(vals.mean()), "env_steps": 0,
+                "model": ",".join(sorted({r.model for r in group})),
+                "values": ";".join(f"{v:.4g}" for v in vals),
+            })
     return rows
 
 
 def markdown_table(rows: list[dict]) -> str:
     """Table I layout: a row per task, a column per method, cells ``mean ± std`` (best per task in bold)."""
     tasks = _ordered({r["task"] for r in rows}, TASK_ORDER)
-    methods = _ordered({r["method"] for r in rows}, METHOD_ORDER)
+    baselines = [b for b in BASELINE_ORDER if any(r["method"] == b for r in rows)]
+    methods = _ordered({r["method"] for r in rows} - set(BASELINE_ORDER), METHOD_ORDER)
     cell = {(r["task"], r["method"]): r for r in rows}
-    lines = ["| task | " + " | ".join(METHOD_TITLES.get(m, m) for m in methods) + " |",
-             "|---|" + "---|" * len(methods)]
+    titles = [METHOD_TITLES.get(m, m) for m in methods] + [BASELINE_TITLES[b] for b in baselines]
+    lines = ["| task | " + " | ".join(titles) + " |", "|---|" + "---|" * len(titles)]
     for task in tasks:
         present = [cell[(task, m)]["max_return_mean"] for m in methods if (task, m) in cell]
         best = max(present) if present else None
@@ -117,14 +139,28 @@ def markdown_table(rows: list[dict]) -> str:
             if r is None:
                 cells.append("—")
                 continue
-            text = f"{r['max_return_mean']:.2f} ± {r['max_return_std']:.2f}"
-            cells.append(f"**{text}**" if r["max_return_mean"] == best and len(present) > 1 else text)
+            cells.append(_mean_sd(r))
+            if r["max_return_mean"] == best and len(present) > 1:
+                cells[-1] = f"**{cells[-1]}**"
+        cells += [_mean_sd(cell[(task, b)]) if (task, b) in cell else "—" for b in baselines]
         lines.append(f"| {TASK_TITLES.get(task, task)} | " + " | ".join(cells) + " |")
-    seeds = sorted({r["n_seeds"] for r in rows})
-    steps = sorted({r["env_steps"] for r in rows})
-    lines += ["", (f"Maximum deterministic evaluation return, mean ± std over {'/'.join(map(str, seeds))} seed(s); "
+    trained = [r for r in rows if r["method"] not in BASELINE_ORDER]
+    seeds = sorted({r["n_seeds"] for r in trained})
+    steps = sorted({r["env_steps"] for r in trained})
+    lines += ["", (f"Maximum deterministic evaluation return, mean ± sd over {'/'.join(map(str, seeds))} seed(s); "
               f"env steps per run: {', '.join(map(str, steps))}; models: {', '.join(sorted({r['model'] for r in rows}))}.")]
+    if baselines:
+        lines.append("Passive: every excitation zero; random: uniform excitations; each evaluated by every run on its "
+                     "own evaluation episodes and task settings (mean ± sd over runs).")
     return "\n".join(lines) + "\n"
+
+
+def _mean_sd(row: dict) -> str:
+    """``mean ± sd``, or the mean alone with "(1 seed)" when there is nothing to spread."""
+    if row["n_seeds"] < 2:
+        return f"{row['max_return_mean']:.2f} (1 seed)" if row["method"] not in BASELINE_ORDER else \
+            f"{row['max_return_mean']:.2f}"
+    return f"{row['max_return_mean']:.2f} ± {row['max_return_std']:.2f}"
 
 
 def write_table(rows: list[dict], md_path: str | Path, csv_path: str | Path) -> tuple[Path, Path]:
@@ -190,6 +226,11 @@ def plot_learning_curves(runs: list[RunSummary], path: str | Path, dpi: int = 12
                     marker="o" if len(steps) < 12 else None, markersize=3)
             if np.any(std > 0):
                 ax.fill_between(steps, mean - std, mean + std, color=color, alpha=BAND_ALPHA, linewidth=0)
+        for name, style in (("passive", "--"), ("random", ":")):  # the baselines of the same evaluation
+            vals = [r.baselines[name]["return_mean"] for r in runs if r.task == task and name in r.baselines]
+            if vals:
+                ax.axhline(float(np.mean(vals)), color="0.25", linestyle=style, linewidth=1.2,
+                           label=f"{BASELINE_TITLES[name]}: {np.mean(vals):.1f}")
         boundaries = {r.second_stage_at for r in runs if r.task == task and r.second_stage_at}
         for b in sorted(boundaries):  # where two-stage methods switch representation (M)
             ax.axvline(b, color="0.6", linestyle=":", linewidth=1.0)

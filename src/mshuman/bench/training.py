@@ -87,3 +87,33 @@ def sac_training_rate(model_name: str | None, frame_skip: int = 10, net_arch=(51
     return {"device": device, "net_arch": list(net_arch), "train_freq": train_freq, "gradient_steps": gradient_steps,
             "update_to_data": gradient_steps / train_freq, "sac_env_steps_per_s": steps / wall,
             "simulation_fraction": Timed.seconds / wall, "update_fraction": 1 - Timed.seconds / wall}
+
+
+def recipe_training_rate(model_name: str | None, n_envs: int = 2, env_steps_per_update: int = 64, steps: int = 4000,
+                         method: str = "e2e") -> dict:
+    """Env steps/s of a real ``mshuman train`` stage (the ``quick`` preset's recipe: ``n_envs`` worker
+    processes, VecNormalize, one gradient step per ``env_steps_per_update`` env steps), beside one env's own
+    rate in the same call: ``training_to_envs_ratio`` = training rate / (``n_envs`` × the single env's rate),
+    the physics-bound target being 1.
+
+    The training rate is SB3's learn loop alone (sampling with the workers and updates; no evaluation,
+    checkpoint or worker start-up): ``metrics["stages"][...]["training_env_steps_per_s"]``.
+    """
+    import tempfile
+
+    from mshuman.envs.benchmark import compare_step_rates
+    from mshuman.training import apply_overrides, preset, train
+
+    cfg = apply_overrides(preset("quick", "walk", method), {
+        "collect_steps": steps // 2, "train_steps": steps - steps // 2, "n_envs": n_envs, "vec_env": "subproc" if n_envs > 1 else "dummy",
+        "sac.env_steps_per_update": env_steps_per_update, "sac.learning_starts": min(1000, steps // 4),
+        "eval.freq": 10 ** 9, "eval.episodes": 1, "checkpoint_freq": 10 ** 9, "record.steps": 200,
+        **({"model": model_name} if model_name else {})})
+    single = compare_step_rates("mshuman/Walk-v0", steps=400, model=model_name, **cfg.env_kwargs)["env_steps_per_s"]
+    with tempfile.TemporaryDirectory(prefix="mshuman-bench-") as d:
+        metrics = train(cfg, f"{d}/run", progress=False)
+    stage = next(iter(metrics["stages"].values()))
+    rate = stage["training_env_steps_per_s"]
+    return {"method": method, "n_envs": n_envs, "env_steps_per_update": env_steps_per_update, "env_steps": stage["env_steps"],
+            "training_env_steps_per_s": rate, "single_env_steps_per_s": single,
+            "training_to_envs_ratio": rate / (n_envs * single)}

@@ -39,4 +39,9 @@ def cmd_bench(args) -> int:
             print(f"  {row['workers']} workers: {row['env_steps_per_s']:.0f} steps/s, efficiency {row['efficiency']:.2f}")
         if "sac_env_steps_per_s" in report:
             print(f"  SAC (512, 300), UTD 1: {report['sac_env_steps_per_s']:.1f} env steps/s")
+        if "recipe_training" in report:
+            rt = report["recipe_training"]
+            print(f"  training, {rt['n_envs']} workers, 1 update / {rt['env_steps_per_update']} env steps: "
+                  f"{rt['training_env_steps_per_s']:.0f} env steps/s = {rt['training_to_envs_ratio']:.2f} x "
+                  f"{rt['n_envs']} x one env's {rt['single_env_steps_per_s']:.0f} steps/s")
     return 0

@@ -93,6 +93,8 @@ def _overrides(args) -> list[str]:
         value = getattr(args, opt, None)
         if value is not None:
             sets.append(f"{key}={json.dumps(value)}")
+    if getattr(args, "train_freq", None) is not None or getattr(args, "gradient_steps", None) is not None:
+        sets.append("sac.env_steps_per_update=null")  # the explicit SB3 schedule replaces the per-env-step one
     return sets + list(args.set)
 
 
@@ -131,6 +133,10 @@ def cmd_eval(args) -> int:
     for k, (r, n, e) in enumerate(zip(res["returns"], res["lengths"], res["tracking_rms"])):
         print(f"  episode {k}: return {r:8.2f}  length {n:5d} steps  tracking rms {e:.3f} rad")
     print(f"  mean return {res['return_mean']:.2f} ± {res['return_std']:.2f}, mean length {res['length_mean']:.0f}")
+    print("  the same episodes (task settings, seeds) without a trained policy:")
+    for name, b in res["baselines"].items():
+        print(f"  {name:>8}: mean return {b['return_mean']:.2f} ± {b['return_std']:.2f}, mean length "
+              f"{b['length_mean']:.0f}")
     if res.get("video"):
         print(f"  video: {res['video']}")
     return 0

@@ -4,16 +4,24 @@ A run's whole configuration is one :class:`TrainConfig`; ``mshuman train`` write
 directory (``config.json``), and ``--resume`` reads it back. Change anything with ``--set key=value``
 (dotted names for nested fields: ``--set sac.batch_size=128``) or the named options of ``mshuman train``.
 
+Both presets use the *learning recipe* (:data:`RECIPE`, docs/training.md says where each choice comes from):
+sigmoid action -> excitation mapping, running observation normalisation (SB3 ``VecNormalize``, clip 10),
+early termination once the tracked joints' RMS error exceeds 0.15 rad, SAC's entropy coefficient learnt from
+0.1, and the update-to-data ratio given per env step (``sac.env_steps_per_update``). The dataclass defaults
+(``TrainConfig()``) are the setup of earlier versions (affine mapping, fixed observation scaling only, the
+task's 0.5 rad termination, SB3's α = 1 start), so every old run is reproducible by setting.
+
 Presets (:func:`preset`):
 
-* ``paper`` — the paper's settings (Sec. IV-B): SAC (stable-baselines3) with policy and Q networks
-  (512, 300) on Walk and ExoWalk and (400, 300) on ProstheticWalk, every other SAC parameter at SB3's
-  default; collection stage M = 15M env steps and training stage N = 20M on Walk, M = N = 15M on the other
-  two; latent dimension d = 50.
-* ``quick`` — the whole pipeline on a laptop CPU in minutes: M = N = 3000 steps, small networks
-  (128, 128), batch 64, learning from step 500 and one gradient step every 8 env steps (update-to-data
-  ratio 1/8: a (512, 300) SAC update costs about 0.1 s on 2 CPU cores, so updates dominate otherwise),
-  d = 20, short evaluations, one torch thread (several threads thrash on busy cores).
+* ``paper`` — the paper's settings (Sec. IV-B) run the way the authors' public SB3 code runs them: SAC
+  with policy and Q networks (512, 300) on Walk and ExoWalk and (400, 300) on ProstheticWalk; collection
+  stage M = 15M env steps and training stage N = 20M on Walk, M = N = 15M on the other two; latent
+  dimension d = 50; 64 environments in worker processes, one gradient step per 64 env steps (SB3's default
+  of one per vector step), learning rate 5e-4 decaying linearly to 0, buffer 1M.
+* ``quick`` — the whole pipeline on a laptop CPU in minutes: M = 40,000 and N = 20,000 steps (about 4 min
+  on the legs model with 2 cores), networks (256, 256), batch 256, learning from step 1000, one gradient step
+  per 16 env steps on 2 worker processes, learning rate 1e-3 decaying linearly, d = 20, evaluation of 5
+  episodes every 5000 steps, one torch thread (several threads thrash on busy cores).
 
 Units: steps are environment (control) steps, summed over parallel envs (SB3's ``num_timesteps``); a stage's
 budget is rounded up to whole rollouts of ``train_freq * n_envs`` steps.
@@ -32,18 +40,22 @@ from mshuman.models.errors import MshumanError
 TASKS = {"walk": "mshuman/Walk-v0", "exo": "mshuman/ExoWalk-v0", "prosthetic": "mshuman/ProstheticWalk-v0"}
 TASK_TITLES = {"walk": "Walking forward", "exo": "Human-Exo interaction", "prosthetic": "Prosthetic walking"}
 PRESETS = ("paper", "quick")
+LR_SCHEDULES = ("constant", "linear")
 
 
 @dataclass
 class SacConfig:
     """SAC hyper-parameters with stable-baselines3's names; the defaults are SB3's SAC defaults.
 
-    The update-to-data ratio is ``gradient_steps / (train_freq * n_envs)`` gradient steps per env step.
+    The update-to-data ratio is ``gradient_steps / (train_freq * n_envs)`` gradient steps per env step; with
+    ``env_steps_per_update = k`` set, it is 1/k whatever ``n_envs`` is (:meth:`TrainConfig.update_schedule`
+    derives SB3's ``train_freq`` and ``gradient_steps``, and ``train_freq``/``gradient_steps`` are ignored).
     """
 
     net_arch_pi: list[int] = field(default_factory=lambda: [256, 256])  # policy MLP hidden widths
     net_arch_qf: list[int] = field(default_factory=lambda: [256, 256])  # Q-function MLP hidden widths
     learning_rate: float = 3e-4
+    lr_schedule: str = "constant"  # constant | linear (learning_rate -> 0 over each stage, SB3 LinearSchedule)
     buffer_size: int = 1_000_000  # transitions; capped at the stage's step budget (same behaviour, less memory)
     learning_starts: int = 100  # env steps of uniform random actions before the first update
     batch_size: int = 256
@@ -51,7 +63,8 @@ class SacConfig:
     gamma: float = 0.99
     train_freq: int = 1  # vec-env steps between updates
     gradient_steps: int = 1  # gradient steps per update (-1: as many as env steps collected)
-    ent_coef: str | float = "auto"
+    env_steps_per_update: int | None = None  # k: one gradient step per k env steps (all envs); None: as above
+    ent_coef: str | float = "auto"  # "auto" (learnt, from 1), "auto_0.1" (learnt, from 0.1) or a fixed value
 
 
 @dataclass
@@ -110,13 +123,16 @@ class TrainConfig:
     vec_env: str = "dummy"  # dummy (one process) | subproc (one process per env)
     device: str = "auto"  # torch device of SAC: auto | cpu | cuda
     torch_threads: int = 0  # torch CPU threads (0: torch's default; 1 avoids thread thrashing on busy CPUs)
+    action_mapping: str = "affine"  # per-muscle/cluster action -> excitation: affine (a+1)/2 | sigmoid 5(a-0.5)
+    normalize_obs: bool = False  # running mean/std observation normalisation (SB3 VecNormalize), per stage
+    normalize_clip: float = 10.0  # VecNormalize's clip of the normalised observation
     sac: SacConfig = field(default_factory=SacConfig)
     latent: LatentConfig = field(default_factory=LatentConfig)
     record: RecordConfig = field(default_factory=RecordConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     sar_phi: float = 0.66  # SAR's blend factor φ (mshuman.actions.sar)
     synergy_weights: dict[str, float] = field(default_factory=dict)  # muscle -> weight in its cluster (default 1)
-    checkpoint_freq: int = 250_000  # env steps between checkpoints (model + replay buffer)
+    checkpoint_freq: int = 250_000  # env steps between checkpoints (model, normalisation, replay buffer)
 
     # ---- derived --------------------------------------------------------------------------------------
     @property
@@ -126,6 +142,28 @@ class TrainConfig:
     @property
     def total_steps(self) -> int:
         return int(self.collect_steps) + int(self.train_steps)
+
+    def update_schedule(self) -> tuple[int, int]:
+        """SB3's ``(train_freq, gradient_steps)``. With ``sac.env_steps_per_update`` = k: k a multiple of
+        ``n_envs`` gives one gradient step every k / n_envs vector steps, k a divisor gives n_envs / k gradient
+        steps every vector step; without it, ``sac.train_freq`` and ``sac.gradient_steps`` as given."""
+        s, n = self.sac, int(self.n_envs)
+        k = s.env_steps_per_update
+        if k is None:
+            return int(s.train_freq), int(s.gradient_steps)
+        k = int(k)
+        if k % n == 0:
+            return k // n, 1
+        if n % k == 0:
+            return 1, n // k
+        raise MshumanError(f"sac.env_steps_per_update = {k} must be a multiple or a divisor of n_envs = {n} (one "
+                           "gradient step per k env steps, collected n_envs at a time)")
+
+    @property
+    def update_to_data_ratio(self) -> float | None:
+        """Gradient steps per env step (None when updates are off)."""
+        freq, grad = self.update_schedule()
+        return grad / (freq * self.n_envs) if grad > 0 else None
 
     def make_kwargs(self) -> dict:
         """Keywords of ``gymnasium.make`` for this run's task."""
@@ -179,6 +217,22 @@ class TrainConfig:
             raise MshumanError(f"vec_env must be dummy or subproc, got {self.vec_env!r}")
         if self.sac.train_freq < 1:
             raise MshumanError(f"sac.train_freq must be >= 1 env step, got {self.sac.train_freq}")
+        if self.sac.env_steps_per_update is not None:
+            k = self.sac.env_steps_per_update
+            if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+                raise MshumanError(f"sac.env_steps_per_update must be a whole number >= 1 (or null), got {k!r}")
+            self.update_schedule()
+        if self.sac.lr_schedule not in LR_SCHEDULES:
+            raise MshumanError(f"sac.lr_schedule must be one of {', '.join(LR_SCHEDULES)}, got {self.sac.lr_schedule!r}")
+        from mshuman.actions.base import EXCITATION_MAPPINGS
+
+        if self.action_mapping not in EXCITATION_MAPPINGS:
+            raise MshumanError(f"action_mapping must be one of {', '.join(EXCITATION_MAPPINGS)}, got "
+                               f"{self.action_mapping!r}")
+        if not isinstance(self.normalize_obs, bool):
+            raise MshumanError(f"normalize_obs must be true or false, got {self.normalize_obs!r}")
+        if not self.normalize_clip > 0:
+            raise MshumanError(f"normalize_clip must be > 0, got {self.normalize_clip!r}")
         if self.eval.episodes < 1 or self.eval.freq < 1 or self.checkpoint_freq < 1:
             raise MshumanError("eval.episodes, eval.freq and checkpoint_freq must be >= 1")
         if not 0.0 <= self.sar_phi <= 1.0:
@@ -210,26 +264,37 @@ PAPER_BUDGETS = {"walk": (15_000_000, 20_000_000), "exo": (15_000_000, 15_000_00
 PAPER_NET = {"walk": [512, 300], "exo": [512, 300], "prosthetic": [400, 300]}
 
 
+# The learning recipe shared by both presets (module docstring; docs/training.md gives each choice's source).
+RECIPE_TRACKING_RMS = 0.15  # rad: early termination (the task's default, 0.5 rad, lets a fall run on)
+RECIPE = {"action_mapping": "sigmoid", "normalize_obs": True, "normalize_clip": 10.0,
+          "env_kwargs": {"termination": {"max_tracking_rms": RECIPE_TRACKING_RMS}}}
+RECIPE_SAC = {"ent_coef": "auto_0.1", "lr_schedule": "linear"}
+
+
 def preset(name: str, task: str = "walk", method: str = "tsht") -> TrainConfig:
     """The ``paper`` or ``quick`` configuration of ``method`` on ``task`` (module docstring)."""
     if name not in PRESETS:
         raise MshumanError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
     if task not in TASKS:
         raise MshumanError(f"unknown task {task!r}; choose one of {', '.join(TASKS)}")
+    recipe = json.loads(json.dumps(RECIPE))  # a fresh copy of the nested tables
     if name == "paper":
         m, n = PAPER_BUDGETS[task]
         net = PAPER_NET[task]
         return TrainConfig(task=task, method=method, preset=name, collect_steps=m, train_steps=n,
-                           sac=SacConfig(net_arch_pi=list(net), net_arch_qf=list(net)),
-                           latent=LatentConfig(dim=50))
+                           n_envs=64, vec_env="subproc",
+                           sac=SacConfig(net_arch_pi=list(net), net_arch_qf=list(net), learning_rate=5e-4,
+                                         env_steps_per_update=64, **RECIPE_SAC),
+                           latent=LatentConfig(dim=50), **recipe)
     return TrainConfig(
-        task=task, method=method, preset=name, collect_steps=3000, train_steps=3000, device="cpu",
-        sac=SacConfig(net_arch_pi=[128, 128], net_arch_qf=[128, 128], batch_size=64, learning_starts=500,
-                      train_freq=8, gradient_steps=1, buffer_size=100_000),
+        task=task, method=method, preset=name, collect_steps=40_000, train_steps=20_000, device="cpu",
+        n_envs=2, vec_env="subproc",
+        sac=SacConfig(net_arch_pi=[256, 256], net_arch_qf=[256, 256], batch_size=256, learning_starts=1000,
+                      learning_rate=1e-3, env_steps_per_update=16, buffer_size=300_000, **RECIPE_SAC),
         latent=LatentConfig(dim=20, ae_max_epochs=200, ae_patience=10, ae_max_seconds=30.0),
-        record=RecordConfig(steps=2000, percentile=50.0),
-        eval=EvalConfig(freq=1500, episodes=2),
-        checkpoint_freq=1000, torch_threads=1,
+        record=RecordConfig(steps=10_000, percentile=50.0),
+        eval=EvalConfig(freq=5000, episodes=5),
+        checkpoint_freq=20_000, torch_threads=1, **recipe,
     )
 
 

@@ -1,8 +1,10 @@
-"""``mshuman demo``: a short TSHT run on Walk with the best model available, then its evaluation, learning
-curve, a joint-angle plot and a short video, all in one directory (default ``./mshuman-demo``).
+"""``mshuman demo``: a short TSHT run on Walk, then its evaluation beside the passive and random policies, the
+learning curve, a joint-angle plot and a short video, all in one directory (default ``./mshuman-demo``).
 
-The run uses the ``quick`` preset (M = N = 3000 env steps; a few minutes on 2 CPU cores). A policy trained
-this briefly does not walk yet: the demo shows the whole pipeline and where its outputs are, not a result.
+The run uses the ``quick`` preset (M = 40,000, N = 20,000 env steps) on the MS-Human-700 legs model when its
+files are there (100 muscles, the fastest model: a few minutes on 2 CPU cores), else on the embedded
+MyoFullBody (several times slower). A policy trained this briefly survives longer than the passive body but
+does not walk: the demo shows the whole pipeline and where its outputs are.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from mshuman.actions.base import write_json_atomic
 from mshuman.models.errors import MshumanError
 
 DEMO_JOINTS = ("hip_flexion", "knee_angle", "ankle_angle")
+DEMO_MODEL = "ms-human-700-locomotion"  # the demo's model when no model is named and its files are found
 
 
 def plot_joint_angles(episode: dict, model: mujoco.MjModel, joint_names: dict[str, str], path: str | Path,
@@ -71,9 +74,17 @@ def run_demo(out: str | Path = "mshuman-demo", *, model: str | None = None, mode
     from mshuman.training.rollouts import evaluate_episodes, load_policy, rollout
     from mshuman.training.runner import train
 
+    from mshuman.models.registry import locate
+    from mshuman.training.rollouts import evaluate_baselines, task_of
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     run_dir = out / "run"
+    if model is None and model_file is None:
+        try:
+            model = locate(DEMO_MODEL, model_dir).name
+        except MshumanError:
+            pass  # the usual choice: MS-Human-700, else the embedded MyoFullBody (its note says why)
     cfg = preset("quick", "walk", "tsht")
     cfg.model, cfg.model_dir, cfg.model_file = model, model_dir, model_file
     if overrides:
@@ -82,6 +93,7 @@ def run_demo(out: str | Path = "mshuman-demo", *, model: str | None = None, mode
     print(f"demo: evaluating ({episodes} deterministic episodes) ...", file=sys.stderr)
     env, predict = load_policy(run_dir)
     evaluation = evaluate_episodes(env, predict, episodes, seed=0)
+    baselines = evaluate_baselines(task_of(env), episodes, seed=0)
     curve = plot_learning_curves([load_run(run_dir)], out / "learning_curve.png")
     base = env.unwrapped
     frames: list = []
@@ -97,6 +109,7 @@ def run_demo(out: str | Path = "mshuman-demo", *, model: str | None = None, mode
         "env_steps": metrics["env_steps"], "wall_time_s": metrics["wall_time_s"],
         "max_eval_return": metrics["max_eval_return"], "final_eval_return": metrics["final_eval_return"],
         "evaluation": {k: evaluation[k] for k in ("returns", "lengths", "tracking_rms", "return_mean")},
+        "baselines": {k: {m: b[m] for m in ("returns", "lengths", "return_mean")} for k, b in baselines.items()},
         "learning_curve": str(curve), "joint_angles": str(joints), "video": str(video),
         "video_seconds": len(frames) * base.control_dt * every, "metrics": str(run_dir / "metrics.json"),
         "tensorboard": str(run_dir / "train" / "tb"),
@@ -114,11 +127,14 @@ def print_summary(summary: dict) -> None:
         f"{summary['wall_time_s']:.0f} s)"),
         (f"  evaluation: return {np.mean(ev['returns']):.2f} over {len(ev['returns'])} episodes "
         f"(lengths {', '.join(map(str, ev['lengths']))} steps); best during training {summary['max_eval_return']:.2f}"),
+        *(f"  {name:>10}: return {b['return_mean']:.2f} (lengths {', '.join(map(str, b['lengths']))} steps), "
+          "same episodes" for name, b in summary["baselines"].items()),
         f"  run directory   {summary['run']}   (config, models, metrics.json, eval.csv, train.log)",
         f"  learning curve  {summary['learning_curve']}",
         f"  joint angles    {summary['joint_angles']}",
         f"  video           {summary['video']}  ({summary['video_seconds']:.1f} s)",
         f"  TensorBoard     tensorboard --logdir {summary['tensorboard']}",
-        "  A run this short does not walk yet; train longer with `mshuman train --preset paper`.",
+        ("  A run this short does not walk; docs/training.md gives the budgets and times of longer runs "
+         "(mshuman train --collect-steps M --train-steps N)."),
     ]
     print("\n".join(lines))

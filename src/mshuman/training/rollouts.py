@@ -115,6 +115,36 @@ def evaluate_episodes(env: gym.Env, predict: Predict, episodes: int, seed: int) 
     }
 
 
+# ---- the two policies every learning result is reported beside ----------------------------------------------
+BASELINES = {"passive": "zero excitation: every muscle switched off, the body falls as a passive mechanism",
+             "random": "excitations drawn uniformly in [0, 1] for every muscle, every step"}
+
+
+def baseline_predict(task: gym.Env, name: str, seed: int = 0) -> Predict:
+    """``predict(obs) -> excitations`` of a baseline policy acting on the task itself (no representation), so
+    that its number does not depend on any method's action mapping."""
+    n = int(task.action_space.shape[0])
+    if name == "passive":
+        zeros = np.zeros(n, dtype=task.action_space.dtype)
+        return lambda obs: zeros
+    if name == "random":
+        rng = np.random.default_rng(seed)
+        return lambda obs: rng.uniform(0.0, 1.0, n).astype(task.action_space.dtype)
+    raise MshumanError(f"unknown baseline {name!r}; choose one of {', '.join(BASELINES)}")
+
+
+def evaluate_baselines(task: gym.Env, episodes: int, seed: int) -> dict[str, dict]:
+    """The passive and random policies on ``task`` (the bare task, not a representation) with the same episode
+    seeds as an evaluation (:func:`evaluate_episodes`): name -> its summary (``return_mean``, ``return_std``,
+    ``length_mean``, ``tracking_rms_mean``, ``returns``, ``lengths``)."""
+    keep = ("returns", "lengths", "return_mean", "return_std", "length_mean", "tracking_rms_mean")
+    out = {}
+    for name in BASELINES:
+        res = evaluate_episodes(task, baseline_predict(task, name, seed), episodes, seed)
+        out[name] = {k: res[k] for k in keep}
+    return out
+
+
 # ---- recording for the latent fit ------------------------------------------------------------------------
 def record_activations(env: gym.Env, policy_predict: Callable[[np.ndarray, bool], np.ndarray], steps: int,
                        deterministic: bool, percentile: float, seed: int) -> dict:
@@ -291,9 +321,12 @@ def load_policy(run_dir: str | Path, stage: str | None = None, device: str = "cp
     if sac.action_space.shape != env.action_space.shape:
         raise MshumanError(f"{model_path}: the policy acts in {sac.action_space.shape}, the representation in "
                            f"{env.action_space.shape}")
+    from mshuman.training.sac import load_normalizer
+
+    normalize = load_normalizer(model_path.parent)  # the observation statistics saved with the model
 
     def predict(obs: np.ndarray) -> np.ndarray:
-        return sac.predict(obs, deterministic=True)[0]
+        return sac.predict(normalize(obs), deterministic=True)[0]
 
     predict.sac = sac  # type: ignore[attr-defined]
     predict.stage = name  # type: ignore[attr-defined]
@@ -328,6 +361,7 @@ def evaluate_run(run_dir: str | Path, episodes: int = 5, seed: int = 0, video: s
     env, predict = load_policy(run_dir, stage=stage)
     config = RunDirectory.open(run_dir).config()
     try:
+        baselines = evaluate_baselines(task_of(env), episodes, seed)  # same task settings, same episode seeds
         if video is None:
             res = evaluate_episodes(env, predict, episodes, seed)
         else:
@@ -344,4 +378,13 @@ def evaluate_run(run_dir: str | Path, episodes: int = 5, seed: int = 0, video: s
     finally:
         env.close()
     return {"run": str(run_dir), "stage": predict.stage, "method": config.method, "task": config.task,
-            "model": env.unwrapped.loaded.name, "episodes": episodes, "seed": seed, **res}
+            "model": env.unwrapped.loaded.name, "episodes": episodes, "seed": seed, **res, "baselines": baselines}
+
+
+def task_of(env: gym.Env) -> gym.Env:
+    """The task inside a representation wrapper (the env the representation was built around)."""
+    from mshuman.actions.base import ActionRepresentation
+
+    while isinstance(env, ActionRepresentation):
+        env = env.env
+    return env

@@ -13,8 +13,10 @@ Layout (``RUN`` is ``mshuman train --out RUN``)::
       <stage>/                one per SAC stage: ``collect`` and ``train`` (e2e: ``train`` only)
         representation/       the stage's action representation (load_representation)
         model.zip             final SB3 model of the stage
+        vecnormalize.pkl      its observation statistics (SB3 VecNormalize; runs with normalize_obs)
         checkpoints/          latest checkpoint while the stage runs: step_<n>/{model.zip, replay_buffer.pkl,
-                              state.json} and latest.json pointing at it (removed when the stage completes)
+                              vecnormalize.pkl, state.json} and latest.json pointing at it (removed when the
+                              stage completes)
         monitor/              SB3 Monitor CSVs, one per env and session (env0.session1.monitor.csv)
         tb/                   TensorBoard event files (SB3 logger + eval/*)
 
@@ -131,12 +133,15 @@ class RunDirectory:
         d = self.checkpoint_root(stage) / json.loads(pointer.read_text())["dir"]
         return d if (d / "model.zip").is_file() and (d / "state.json").is_file() else None
 
-    def save_checkpoint(self, stage: str, step: int, model, state: dict, keep: int = 1) -> Path:
-        """Model, replay buffer and ``state`` into ``checkpoints/step_<step>/``, then point ``latest.json``
-        at it and remove older checkpoints (keeping ``keep``)."""
+    def save_checkpoint(self, stage: str, step: int, model, state: dict, keep: int = 1, save_extra=None) -> Path:
+        """Model, replay buffer, ``save_extra(dir)``'s files (the observation statistics) and ``state`` into
+        ``checkpoints/step_<step>/``, then point ``latest.json`` at it and remove older checkpoints (keeping
+        ``keep``)."""
         root = self.checkpoint_root(stage)
         d = root / f"step_{step:012d}"
         d.mkdir(parents=True, exist_ok=True)
+        if save_extra is not None:
+            save_extra(d)
         model.save(str(d / "model.tmp.zip"))
         os.replace(d / "model.tmp.zip", d / "model.zip")
         model.save_replay_buffer(str(d / "replay_buffer.tmp.pkl"))

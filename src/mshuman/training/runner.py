@@ -38,14 +38,18 @@ from mshuman.models.errors import MshumanError
 from mshuman.training.config import TrainConfig
 from mshuman.training.envs import RunEnvs
 from mshuman.training.methods import METHODS, Stage, stage_budget
-from mshuman.training.rollouts import evaluate_episodes, record_activations
+from mshuman.training.rollouts import evaluate_baselines, evaluate_episodes, record_activations
 from mshuman.training.rundir import RunDirectory
 from mshuman.training.sac import (
     CheckpointCallback,
     EvalCallback,
     ProgressCallback,
     TimedSAC,
+    learning_rate,
+    load_normalizer,
     next_multiple,
+    save_normalizer,
+    wrap_normalizer,
 )
 
 TIMER_KEYS = ("simulation", "updates", "evaluation", "checkpoints", "recording", "latent_fit")
@@ -74,7 +78,7 @@ def resume(run_dir: str | Path, *, progress: bool = True) -> dict:
 def effective_budget(config: TrainConfig, stage: Stage) -> int:
     """The stage's env-step budget rounded up to a whole number of rollouts (``train_freq * n_envs`` steps):
     SB3 collects whole rollouts, so this is the step count the stage ends at."""
-    chunk = int(config.sac.train_freq) * int(config.n_envs)
+    chunk = int(config.update_schedule()[0]) * int(config.n_envs)
     budget = stage_budget(stage, int(config.collect_steps), int(config.train_steps))
     return -(-budget // chunk) * chunk
 
@@ -146,6 +150,13 @@ class _Trainer:
                         dynamic_ncols=True, file=sys.stderr, desc=f"{cfg.method} {cfg.task}")
         self.say(f"session {self.session}: {cfg.method} on {cfg.task} ({cfg.gym_id}), preset {cfg.preset}, "
                  f"M = {cfg.collect_steps}, N = {cfg.train_steps}, seed {cfg.seed}")
+        if "baselines" not in self.state:  # the passive and random policies under this run's task settings
+            self.state["baselines"] = evaluate_baselines(self.envs.eval_task(), cfg.eval.episodes,
+                                                         EVAL_SEED + 1000 * cfg.seed)
+            b = self.state["baselines"]
+            self.say(f"baselines (same evaluation episodes): passive return {b['passive']['return_mean']:.2f}, "
+                     f"length {b['passive']['length_mean']:.0f}; random return {b['random']['return_mean']:.2f}, "
+                     f"length {b['random']['length_mean']:.0f}")
         self.save_state()
         try:
             for key, stage, offset in steps:
@@ -176,16 +187,18 @@ class _Trainer:
         if not (rep_dir / META_FILE).is_file():
             latent = LatentModel.load(self.run_dir.latent_dir) if stage.representation in ("latent", "sar") else None
             rep = make_representation(self.envs.eval_task(), stage.representation, latent=latent,
-                                      phi=self.config.sar_phi, weights=self.config.synergy_weights or None)
+                                      phi=self.config.sar_phi, weights=self.config.synergy_weights or None,
+                                      mapping=self.config.action_mapping)
             rep.save(rep_dir)
         return rep_dir
 
     def new_model(self, vec, budget: int, seed: int) -> TimedSAC:
         s, cfg = self.config.sac, self.config
+        train_freq, gradient_steps = cfg.update_schedule()
         return TimedSAC(
-            "MlpPolicy", vec, learning_rate=s.learning_rate, buffer_size=int(min(s.buffer_size, budget + cfg.n_envs)),
+            "MlpPolicy", vec, learning_rate=learning_rate(s), buffer_size=int(min(s.buffer_size, budget + cfg.n_envs)),
             learning_starts=s.learning_starts, batch_size=s.batch_size, tau=s.tau, gamma=s.gamma,
-            train_freq=(int(s.train_freq), "step"), gradient_steps=int(s.gradient_steps), ent_coef=s.ent_coef,
+            train_freq=(train_freq, "step"), gradient_steps=gradient_steps, ent_coef=s.ent_coef,
             policy_kwargs={"net_arch": {"pi": list(s.net_arch_pi), "qf": list(s.net_arch_qf)}},
             seed=seed, device=cfg.device, verbose=0)
 
@@ -202,6 +215,8 @@ class _Trainer:
         eval_env = load_representation(self.envs.eval_task(), rep_dir)
         vec = self.envs.training_vec_env(rep_dir, sdir / "monitor", self.session)
         ckpt = run.latest_checkpoint(stage.name)
+        vec = wrap_normalizer(vec, cfg, ckpt)  # running observation statistics, restored from the checkpoint
+        normalize = vec.normalize_obs if cfg.normalize_obs else (lambda o: o)
         if ckpt is not None:
             cstate = json.loads((ckpt / "state.json").read_text())
             model = TimedSAC.load(str(ckpt / "model.zip"), env=vec, device=cfg.device)
@@ -224,13 +239,14 @@ class _Trainer:
             self.say(f"{stage.name}: SAC on '{stage.representation}' ({model.action_space.shape[0]} actions, "
                      f"{model.observation_space.shape[0]} observations) for {budget} env steps")
         model.set_logger(configure(str(sdir / "tb"), ["tensorboard"]))
+        start_step = int(model.num_timesteps)
         sim0 = self.envs.step_time_s()
         eval_seed = EVAL_SEED + 1000 * cfg.seed
         stage_timers = {"evaluation": 0.0, "checkpoints": 0.0}
 
         def evaluate(step: int) -> None:
             t = time.perf_counter()
-            res = evaluate_episodes(eval_env, lambda o: model.predict(o, deterministic=True)[0],
+            res = evaluate_episodes(eval_env, lambda o: model.predict(normalize(o), deterministic=True)[0],
                                     cfg.eval.episodes, seed=eval_seed)
             row = {"env_steps": int(step), "stage": stage.name, "stage_steps": int(model.num_timesteps),
                    "return_mean": res["return_mean"], "return_std": res["return_std"],
@@ -254,7 +270,8 @@ class _Trainer:
             timers = self.current_timers(model, sim0, stage_timers)
             state = {"step": int(model.num_timesteps), "evals": self.evals, "wall_time_s": self.elapsed(),
                      "timers": timers, "episodes_before": episodes_before, "session": self.session}
-            run.save_checkpoint(stage.name, int(model.num_timesteps), model, state)
+            run.save_checkpoint(stage.name, int(model.num_timesteps), model, state,
+                                save_extra=lambda d: save_normalizer(vec, d))
             stage_timers["checkpoints"] += time.perf_counter() - t
             run.log(f"checkpoint {stage.name} @ {model.num_timesteps} ({time.perf_counter() - t:.1f} s)")
 
@@ -272,15 +289,21 @@ class _Trainer:
         if not self.evals or self.evals[-1]["env_steps"] != offset + model.num_timesteps:
             evaluate(offset + int(model.num_timesteps))
         self.timers = self.current_timers(model, sim0, stage_timers)
+        save_normalizer(vec, sdir)
         run.save_model(stage.name, model)
         n_steps = int(model.num_timesteps)
         stage_evals = [r["return_mean"] for r in self.evals if r["stage"] == stage.name]
+        learn_s = model.rollout_time_s + model.update_time_s  # this session's sampling + updates, no evaluations
+        session_steps = n_steps - start_step
         self.state["stages"][stage.name] = {
             "representation": stage.representation, "action_dim": int(model.action_space.shape[0]),
             "obs_dim": int(model.observation_space.shape[0]), "env_steps": n_steps, "budget": budget,
             "episodes": int(model._episode_num), "replay_buffer_size": int(model.replay_buffer.size() * cfg.n_envs),
             "gradient_steps": int(model._n_updates), "max_eval_return": max(stage_evals) if stage_evals else None,
             "final_eval_return": stage_evals[-1] if stage_evals else None,
+            # env steps per second of SB3's learn loop alone (sampling with the workers, updates), last session
+            "training_env_steps_per_s": session_steps / learn_s if learn_s > 0 else None,
+            "update_to_data_ratio": cfg.update_to_data_ratio,
         }
         self.state["episodes"] = episodes_before + int(model._episode_num)
         if self.bar is not None:
@@ -304,7 +327,8 @@ class _Trainer:
         t = time.perf_counter()
         env = load_representation(self.envs.eval_task(), self.representation_dir(first))
         sac = TimedSAC.load(str(run.stage_dir(first.name) / "model.zip"), device=cfg.device)
-        rec = record_activations(env, lambda o, det: sac.predict(o, deterministic=det)[0], cfg.record.steps,
+        normalize = load_normalizer(run.stage_dir(first.name))
+        rec = record_activations(env, lambda o, det: sac.predict(normalize(o), deterministic=det)[0], cfg.record.steps,
                                  cfg.record.deterministic, cfg.record.percentile, seed=RECORD_SEED + 1000 * cfg.seed)
         save_npz_atomic(run.activations_file, **rec, muscle_names=np.asarray(env.muscle_names))
         kept_frames = int(np.sum(rec["kept"][rec["episode"]]))
@@ -360,20 +384,20 @@ class _Trainer:
         split = {f"{k}_s": float(timers.get(k, 0.0)) for k in TIMER_KEYS}
         split["other_s"] = max(0.0, wall - sum(split.values()))
         task = self.envs.eval_task().unwrapped
-        s = cfg.sac
         metrics = {
             "method": cfg.method, "task": cfg.task, "model": task.loaded.name, "model_note": task.model_note,
             "env_id": cfg.gym_id, "preset": cfg.preset, "seed": cfg.seed, "complete": complete,
             "max_eval_return": returns[best] if returns else None,
             "max_eval_return_env_steps": evals[best]["env_steps"] if returns else None,
             "final_eval_return": returns[-1] if returns else None,
+            "baselines": self.state.get("baselines"),
             "env_steps": env_steps, "env_steps_budget": sum(effective_budget(cfg, s) for s in self.method.stages),
             "wall_time_s": wall, "env_steps_per_s": env_steps / wall if wall > 0 else None,
             "episodes": int(self.state["episodes"]), "evaluations": len(evals),
             "eval_env_steps": int(self.state["eval_env_steps"]),
             "stages": self.state["stages"], "record": self.state.get("record"), "latent": self.state.get("latent"),
             "time_split_s": split,
-            "update_to_data_ratio": (s.gradient_steps / (s.train_freq * cfg.n_envs)) if s.gradient_steps > 0 else None,
+            "update_to_data_ratio": cfg.update_to_data_ratio,
             "n_envs": cfg.n_envs, "device": cfg.device, "n_muscles": int(task.n_muscles),
             "control_dt": float(task.control_dt), "sessions": self.session, "resumes": self.state["resumes"],
             "versions": {"mshuman": mshuman.__version__, "stable_baselines3": stable_baselines3.__version__},

@@ -9,12 +9,67 @@ checkpoint always holds the policy and a replay buffer with every transition col
 from __future__ import annotations
 
 import math
+import os
+import pickle
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
+
+from mshuman.models.errors import MshumanError
+
+NORMALIZER_FILE = "vecnormalize.pkl"  # beside every model.zip of a run with normalize_obs (SB3 VecNormalize.save)
+
+
+def learning_rate(sac_config):
+    """SB3's ``learning_rate`` argument: the float, or SB3's ``LinearSchedule`` from it down to 0 over the
+    stage (``lr_schedule = "linear"``; SB3 calls it with the remaining progress, 1 -> 0)."""
+    if sac_config.lr_schedule == "linear":
+        from stable_baselines3.common.utils import LinearSchedule
+
+        return LinearSchedule(float(sac_config.learning_rate), 0.0, 1.0)
+    return float(sac_config.learning_rate)
+
+
+def wrap_normalizer(vec, config, saved_dir: Path | None = None):
+    """``vec`` inside SB3's ``VecNormalize`` (observations only, clip ``config.normalize_clip``) when the run
+    normalises observations, with the statistics saved in ``saved_dir`` when it holds them (resume)."""
+    if not config.normalize_obs:
+        return vec
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    if saved_dir is not None and (saved_dir / NORMALIZER_FILE).is_file():
+        return VecNormalize.load(str(saved_dir / NORMALIZER_FILE), vec)
+    return VecNormalize(vec, norm_obs=True, norm_reward=False, clip_obs=float(config.normalize_clip),
+                        gamma=float(config.sac.gamma))
+
+
+def save_normalizer(vec, directory: Path) -> None:
+    """The VecNormalize statistics of ``vec`` (if it is one) into ``directory`` (atomic)."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    if isinstance(vec, VecNormalize):
+        tmp = directory / (NORMALIZER_FILE + ".tmp")
+        vec.save(str(tmp))
+        os.replace(tmp, directory / NORMALIZER_FILE)
+
+
+def load_normalizer(directory: Path) -> Callable[[np.ndarray], np.ndarray]:
+    """``normalize(obs)`` with the statistics saved beside a model (identity when the run has none): SB3's
+    own ``VecNormalize.normalize_obs`` on the unpickled object, so evaluation uses exactly training's formula."""
+    path = Path(directory) / NORMALIZER_FILE
+    if not path.is_file():
+        return lambda obs: obs
+    try:
+        with open(path, "rb") as f:
+            norm = pickle.load(f)
+        return norm.normalize_obs
+    except (OSError, pickle.UnpicklingError, EOFError, AttributeError) as exc:
+        raise MshumanError(f"cannot read the observation normalisation {path}: {exc}; the file is damaged — resume "
+                           "from an earlier checkpoint or retrain the stage") from exc
 
 
 class TimedSAC(SAC):
