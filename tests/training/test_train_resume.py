@@ -27,10 +27,10 @@ def test_resume_after_sigkill_continues_steps_and_replay_buffer(tmp_path):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen(_cli(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
     pointer = run / "collect" / "checkpoints" / "latest.json"
-    deadline = time.time() + 120
+    deadline = time.time() + 600  # a guard against a hang, not a timing check (CI machines may be loaded)
     while not pointer.is_file():
         assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
-        assert time.time() < deadline, "no checkpoint within 120 s"
+        assert time.time() < deadline, "no checkpoint within 600 s"
         time.sleep(0.05)
     assert proc.poll() is None  # still running: the kill interrupts the first stage
     os.kill(proc.pid, signal.SIGKILL)

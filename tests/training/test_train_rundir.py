@@ -1,5 +1,6 @@
 """A run never overwrites what it should not: non-empty directories are refused unless --resume/--force."""
 
+import json
 from pathlib import Path
 
 import pytest
@@ -43,17 +44,33 @@ def test_resume_needs_a_run_and_no_other_options(tmp_path, capsys):
 
 
 def test_checkpoints_are_atomic_and_the_latest_wins(tmp_path):
+    import gymnasium as gym
+    import numpy as np
+    from stable_baselines3.common.buffers import ReplayBuffer
+
     class FakeModel:
+        n_envs = 1
+
+        def __init__(self):
+            box = gym.spaces.Box(-1, 1, (3,), np.float32)
+            self.replay_buffer = ReplayBuffer(32, box, box, device="cpu")
+            self.num_timesteps = 0
+
         def save(self, path):
             Path(path).write_text("model")
 
-        def save_replay_buffer(self, path):
-            Path(path).write_text("buffer")
-
     run = RunDirectory.create(tmp_path / "run")
+    model, seq = FakeModel(), -1
     for step in (8, 16):
-        run.save_checkpoint("collect", step, FakeModel(), {"step": step})
+        for _ in range(8):
+            model.replay_buffer.add(np.zeros(3), np.ones(3), np.zeros(3), np.array([1.0]), np.array([False]), [{}])
+        model.num_timesteps = step
+        d, seq = run.save_checkpoint("collect", step, model, {"step": step}, replay_upto=seq)
     latest = run.latest_checkpoint("collect")
-    assert latest.name == "step_000000000016" and (latest / "replay_buffer.pkl").read_text() == "buffer"
-    assert [p.name for p in run.checkpoint_root("collect").iterdir() if p.is_dir()] == [latest.name]
+    assert latest == d and latest.name == "step_000000000016"
+    state = json.loads((latest / "state.json").read_text())
+    assert state == {"step": 16, "replay_seq": seq} and seq == 1  # a snapshot of 8 rows, then 8 new rows
+    fresh = FakeModel().replay_buffer
+    assert run.replay_store("collect").load_into(fresh, seq) == 16 and fresh.pos == 16
+    assert sorted(p.name for p in run.checkpoint_root("collect").iterdir() if p.is_dir()) == ["replay", latest.name]
     assert not list(run.path.rglob("*.tmp*"))

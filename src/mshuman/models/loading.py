@@ -21,7 +21,7 @@ class LoadedModel:
     """A compiled model with where it came from and its anatomical profile."""
 
     source: ModelSource
-    spec: mujoco.MjSpec
+    spec: mujoco.MjSpec | None  # None once released (training workers: mshuman.training.envs.release_build_memory)
     model: mujoco.MjModel
     profile: Profile
     variant: str | None = None

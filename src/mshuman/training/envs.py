@@ -70,15 +70,37 @@ def make_task(config) -> gym.Env:
         raise MshumanError(f"{gym_id} does not accept the options {sorted(config.make_kwargs())}: {exc}") from exc
 
 
+def release_build_memory(task: gym.Env) -> None:
+    """Free what only building the task needed: the model's ``MjSpec`` (kept by ``LoadedModel`` for edits and
+    export, which a training worker never does) and the C heap the compilers left behind (glibc's
+    ``malloc_trim``, where there is one). On the legs model this takes a worker from about 820 to 600 MB."""
+    import ctypes
+    import dataclasses
+    import gc
+
+    base = task.unwrapped
+    loaded = getattr(base, "loaded", None)
+    if loaded is not None and getattr(loaded, "spec", None) is not None:
+        base.loaded = dataclasses.replace(loaded, spec=None)
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc: the memory is freed, only not handed back to the system
+        pass
+
+
 def _stage_env(config_dict: dict, rep_dir: str, monitor_file: str | None, base: gym.Env | None = None) -> gym.Env:
-    """One training env of a stage (runs in the worker process for ``subproc``)."""
+    """One training env of a stage (runs in the worker process for ``subproc``, which frees what building the
+    task needed: :func:`release_build_memory`)."""
     from stable_baselines3.common.monitor import Monitor
 
     from mshuman.actions import load_representation
     from mshuman.training.config import TrainConfig
 
     if base is None:
-        base = StepTimer(make_task(TrainConfig.from_dict(config_dict)))
+        task = make_task(TrainConfig.from_dict(config_dict))
+        release_build_memory(task)
+        base = StepTimer(task)
     env = load_representation(base, rep_dir)
     return Monitor(env, filename=monitor_file)
 

@@ -14,9 +14,9 @@ Layout (``RUN`` is ``mshuman train --out RUN``)::
         representation/       the stage's action representation (load_representation)
         model.zip             final SB3 model of the stage
         vecnormalize.pkl      its observation statistics (SB3 VecNormalize; runs with normalize_obs)
-        checkpoints/          latest checkpoint while the stage runs: step_<n>/{model.zip, replay_buffer.pkl,
-                              vecnormalize.pkl, state.json} and latest.json pointing at it (removed when the
-                              stage completes)
+        checkpoints/          while the stage runs: the latest checkpoint step_<n>/{model.zip, vecnormalize.pkl,
+                              state.json}, latest.json pointing at it, and replay/ (the replay buffer, saved
+                              incrementally: mshuman.training.replay); removed when the stage completes
         monitor/              SB3 Monitor CSVs, one per env and session (env0.session1.monitor.csv)
         tb/                   TensorBoard event files (SB3 logger + eval/*)
 
@@ -35,6 +35,7 @@ from pathlib import Path
 
 from mshuman.actions.base import write_json_atomic
 from mshuman.models.errors import MshumanError
+from mshuman.training.replay import ReplayStore
 
 EVAL_FIELDS = ("env_steps", "stage", "stage_steps", "return_mean", "return_std", "return_min", "return_max",
                "length_mean", "tracking_rms_mean", "diverged", "wall_time_s")
@@ -133,10 +134,16 @@ class RunDirectory:
         d = self.checkpoint_root(stage) / json.loads(pointer.read_text())["dir"]
         return d if (d / "model.zip").is_file() and (d / "state.json").is_file() else None
 
-    def save_checkpoint(self, stage: str, step: int, model, state: dict, keep: int = 1, save_extra=None) -> Path:
-        """Model, replay buffer, ``save_extra(dir)``'s files (the observation statistics) and ``state`` into
-        ``checkpoints/step_<step>/``, then point ``latest.json`` at it and remove older checkpoints (keeping
-        ``keep``)."""
+    def replay_store(self, stage: str) -> ReplayStore:
+        """The stage's incremental replay-buffer files (``checkpoints/replay/``, :mod:`mshuman.training.replay`)."""
+        return ReplayStore(self.checkpoint_root(stage) / "replay")
+
+    def save_checkpoint(self, stage: str, step: int, model, state: dict, keep: int = 1, save_extra=None,
+                        replay_upto: int = -1) -> tuple[Path, int]:
+        """Model, the replay rows added since the last checkpoint, ``save_extra(dir)``'s files (the observation
+        statistics) and ``state`` (plus ``replay_seq``) into ``checkpoints/step_<step>/``, then point
+        ``latest.json`` at it and remove older checkpoints (keeping ``keep``). ``replay_upto``: the replay file
+        the previous checkpoint holds (-1: none). Returns the checkpoint's directory and replay file."""
         root = self.checkpoint_root(stage)
         d = root / f"step_{step:012d}"
         d.mkdir(parents=True, exist_ok=True)
@@ -144,14 +151,14 @@ class RunDirectory:
             save_extra(d)
         model.save(str(d / "model.tmp.zip"))
         os.replace(d / "model.tmp.zip", d / "model.zip")
-        model.save_replay_buffer(str(d / "replay_buffer.tmp.pkl"))
-        os.replace(d / "replay_buffer.tmp.pkl", d / "replay_buffer.pkl")
+        rows = int(model.num_timesteps) // int(model.n_envs)  # SB3 adds one row of n_envs transitions per step
+        state = {**state, "replay_seq": self.replay_store(stage).save(model.replay_buffer, rows, replay_upto)}
         write_json_atomic(d / "state.json", state)
         write_json_atomic(root / "latest.json", {"dir": d.name, "step": step})
         old = sorted(p for p in root.glob("step_*") if p.is_dir() and p != d)
         for p in old[: max(0, len(old) - (keep - 1))]:
             shutil.rmtree(p, ignore_errors=True)
-        return d
+        return d, state["replay_seq"]
 
     def save_model(self, stage: str, model) -> Path:
         d = self.stage_dir(stage)

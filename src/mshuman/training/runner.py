@@ -220,7 +220,12 @@ class _Trainer:
         if ckpt is not None:
             cstate = json.loads((ckpt / "state.json").read_text())
             model = TimedSAC.load(str(ckpt / "model.zip"), env=vec, device=cfg.device)
-            model.load_replay_buffer(str(ckpt / "replay_buffer.pkl"))
+            replay_seq = cstate.get("replay_seq")
+            if replay_seq is None:  # a checkpoint of an earlier version: the whole buffer pickled by SB3
+                model.load_replay_buffer(str(ckpt / "replay_buffer.pkl"))
+                replay_seq = -1
+            else:
+                run.replay_store(stage.name).load_into(model.replay_buffer, int(replay_seq))
             model.set_random_seed(cfg.seed + 1000 * stage_index + 7919 * self.session)
             self.evals = cstate["evals"]
             self.timers = dict(cstate["timers"])
@@ -233,6 +238,7 @@ class _Trainer:
             self.say(f"{stage.name}: resumed from the checkpoint at step {model.num_timesteps} "
                      f"(replay buffer {buffer_n} transitions)")
         else:
+            replay_seq = -1
             model = self.new_model(vec, budget, seed=cfg.seed + 1000 * stage_index)
             episodes_before = int(self.state["episodes"])
             self.evals = [r for r in self.evals if r["stage"] != stage.name]  # rows of a killed, uncheckpointed try
@@ -243,6 +249,7 @@ class _Trainer:
         sim0 = self.envs.step_time_s()
         eval_seed = EVAL_SEED + 1000 * cfg.seed
         stage_timers = {"evaluation": 0.0, "checkpoints": 0.0}
+        replay = {"seq": replay_seq}  # the replay file the last checkpoint holds
 
         def evaluate(step: int) -> None:
             t = time.perf_counter()
@@ -270,8 +277,9 @@ class _Trainer:
             timers = self.current_timers(model, sim0, stage_timers)
             state = {"step": int(model.num_timesteps), "evals": self.evals, "wall_time_s": self.elapsed(),
                      "timers": timers, "episodes_before": episodes_before, "session": self.session}
-            run.save_checkpoint(stage.name, int(model.num_timesteps), model, state,
-                                save_extra=lambda d: save_normalizer(vec, d))
+            _, replay["seq"] = run.save_checkpoint(stage.name, int(model.num_timesteps), model, state,
+                                                   save_extra=lambda d: save_normalizer(vec, d),
+                                                   replay_upto=replay["seq"])
             stage_timers["checkpoints"] += time.perf_counter() - t
             run.log(f"checkpoint {stage.name} @ {model.num_timesteps} ({time.perf_counter() - t:.1f} s)")
 
