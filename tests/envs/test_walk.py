@@ -227,3 +227,24 @@ def test_step_rate_benchmark_replays_the_same_physics(ms_human_dir, walking_gait
     out = compare_step_rates("mshuman/Walk-v0", steps=30, model_dir=ms_human_dir, reference=walking_gait_file)
     assert out["same_physics"] is True and out["steps"] == 30 and out["frame_skip"] == 10
     assert out["env_steps_per_s"] > 0 and 0.3 < out["ratio"] < 2.0
+
+
+@pytest.mark.parametrize("limit", [0.15, 0.5])
+def test_early_termination_is_the_tracking_rms_limit(ms_human_dir, limit):
+    """An episode ends at the first step whose tracked-joint RMS error exceeds the limit (or the pelvis
+    falls), and not before: every earlier step is within both (the recipe's 0.15 rad and the task's 0.5)."""
+    env = gym.make("mshuman/Walk-v0", model="ms-human-700-locomotion", model_dir=ms_human_dir,
+                   termination={"max_tracking_rms": limit})
+    u = env.unwrapped
+    fraction = u.config.termination.fall_height_fraction
+    for seed in range(3):
+        env.reset(seed=seed)
+        for k in range(u.max_steps):
+            _, _, terminated, truncated, info = env.step(np.zeros(u.n_muscles, np.float32))
+            e = info["tracking_error"]
+            beyond = e["joint_rms"] > limit or e["pelvis_height"] < fraction * e["reference_pelvis_height"]
+            assert terminated == beyond == info["fell"], (seed, k)
+            if terminated or truncated:
+                break
+        assert terminated
+    env.close()

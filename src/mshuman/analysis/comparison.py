@@ -64,15 +64,18 @@ def load_run(path: str | Path) -> RunSummary:
     cfg = json.loads(cfg_file.read_text())
     metrics = json.loads((path / "metrics.json").read_text()) if (path / "metrics.json").is_file() else {}
     evals = json.loads((path / "eval.json").read_text()) if (path / "eval.json").is_file() else []
+    progress = json.loads((path / "progress.json").read_text()) if (path / "progress.json").is_file() else {}
+    returns = [r["return_mean"] for r in evals]  # a run still in its first stage has evaluations, no metrics yet
     return RunSummary(
         path=path, task=cfg["task"], method=cfg["method"], seed=int(cfg.get("seed", 0)),
         model=str(metrics.get("model", cfg.get("model") or "?")), complete=bool(metrics.get("complete", False)),
-        max_eval_return=metrics.get("max_eval_return"), final_eval_return=metrics.get("final_eval_return"),
-        env_steps=int(metrics.get("env_steps", 0)),
+        max_eval_return=metrics.get("max_eval_return", max(returns) if returns else None),
+        final_eval_return=metrics.get("final_eval_return", returns[-1] if returns else None),
+        env_steps=int(metrics.get("env_steps", evals[-1]["env_steps"] if evals else 0)),
         second_stage_at=_second_stage_at(metrics),
         curve_steps=np.array([r["env_steps"] for r in evals], dtype=float),
         curve_returns=np.array([r["return_mean"] for r in evals], dtype=float),
-        baselines=dict(metrics.get("baselines") or {}),
+        baselines=dict(metrics.get("baselines") or progress.get("baselines") or {}),
     )
 
 

@@ -71,6 +71,8 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, metavar="DIR",
                    help="comparison directory (with --address: on a file system every Ray node shares)")
     p.add_argument("--force", action="store_true", help="redo every run of a previous comparison in DIR")
+    p.add_argument("--runs", nargs="+", default=None, metavar="RUN",
+                   help="only tabulate and plot these existing run directories (from mshuman train) into --out")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_compare)
 
@@ -145,6 +147,18 @@ def cmd_eval(args) -> int:
 def cmd_compare(args) -> int:
     from mshuman.models.errors import MshumanError
     from mshuman.training.compare import run_grid
+
+    if args.runs:
+        from mshuman.analysis.comparison import write_comparison
+
+        result = write_comparison(args.runs, args.out)
+        if args.json:
+            print_json(result)
+        else:
+            with open(result["table_md"]) as f:
+                print(f.read())
+            print(f"table: {result['table_md']}, {result['table_csv']}\nlearning curves: {result['learning_curves']}")
+        return 0
 
     sets = [s for s in _overrides(args) if not s.startswith(("model=", "model_file=", "model_dir="))]
     model_options = {"model": args.model, "model_file": args.model_file, "model_dir": args.model_dir}
