@@ -123,3 +123,18 @@ def test_baselines_are_zero_and_uniform_excitations_on_the_same_episodes():
     with pytest.raises(MshumanError, match="unknown baseline 'idle'"):
         baseline_predict(task, "idle")
     task.close()
+
+
+def test_a_training_worker_frees_the_build_only_spec_and_still_steps():
+    import mshuman  # noqa: F401
+    from mshuman.training.envs import release_build_memory
+
+    task = gym.make("mshuman/Walk-v0", **best_model())
+    assert task.unwrapped.loaded.spec is not None
+    obs0, _ = task.reset(seed=1)
+    release_build_memory(task)
+    assert task.unwrapped.loaded.spec is None and task.unwrapped.loaded.model is task.unwrapped.model
+    obs1, _ = task.reset(seed=1)
+    assert np.array_equal(obs0, obs1)  # same task: same start state and observation
+    task.step(np.zeros(task.action_space.shape[0], np.float32))
+    task.close()

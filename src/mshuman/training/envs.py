@@ -73,7 +73,7 @@ def make_task(config) -> gym.Env:
 def release_build_memory(task: gym.Env) -> None:
     """Free what only building the task needed: the model's ``MjSpec`` (kept by ``LoadedModel`` for edits and
     export, which a training worker never does) and the C heap the compilers left behind (glibc's
-    ``malloc_trim``, where there is one). On the legs model this takes a worker from about 820 to 600 MB."""
+    ``malloc_trim``, where there is one). On the legs model this takes a worker from 820 to about 600 MB (measured)."""
     import ctypes
     import dataclasses
     import gc
@@ -82,6 +82,7 @@ def release_build_memory(task: gym.Env) -> None:
     loaded = getattr(base, "loaded", None)
     if loaded is not None and getattr(loaded, "spec", None) is not None:
         base.loaded = dataclasses.replace(loaded, spec=None)
+    del loaded  # the last reference to the spec
     gc.collect()
     try:
         ctypes.CDLL("libc.so.6").malloc_trim(0)
