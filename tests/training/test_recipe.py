@@ -138,3 +138,11 @@ def test_a_training_worker_frees_the_build_only_spec_and_still_steps():
     assert np.array_equal(obs0, obs1)  # same task: same start state and observation
     task.step(np.zeros(task.action_space.shape[0], np.float32))
     task.close()
+
+
+def test_worker_processes_that_cannot_fit_in_memory_are_refused_with_a_count_that_fits():
+    from mshuman.training.envs import check_worker_memory
+
+    check_worker_memory(8, available_gb=20.0)  # fits: nothing said
+    with pytest.raises(MshumanError, match=r"64 worker processes need about 64 GB .* 20 GB are free; give --n-envs 16"):
+        check_worker_memory(64, available_gb=20.0)

@@ -10,6 +10,7 @@ report how its wall time splits between simulation and SAC updates.
 
 from __future__ import annotations
 
+import math
 import time
 from functools import partial
 from pathlib import Path
@@ -106,6 +107,27 @@ def _stage_env(config_dict: dict, rep_dir: str, monitor_file: str | None, base: 
     return Monitor(env, filename=monitor_file)
 
 
+WORKER_MEMORY_GB = 1.0  # about what one worker process holds (torch, SB3, the task): 0.6 GB measured on the legs model
+
+
+def check_worker_memory(n_envs: int, available_gb: float | None = None) -> None:
+    """Refuse ``n_envs`` worker processes that cannot fit in the memory this machine has free (Linux'
+    ``MemAvailable``; no check where it cannot be read), with the number that would fit."""
+    if available_gb is None:
+        try:
+            with open("/proc/meminfo") as f:
+                kb = next(int(line.split()[1]) for line in f if line.startswith("MemAvailable:"))
+        except (OSError, StopIteration, ValueError):
+            return
+        available_gb = kb / 2 ** 20
+    need = n_envs * WORKER_MEMORY_GB
+    if need > available_gb:
+        fit = 2 ** max(0, int(math.log2(max(1.0, available_gb / WORKER_MEMORY_GB))))  # divides the presets' k
+        raise MshumanError(f"{n_envs} worker processes need about {need:.0f} GB of memory and {available_gb:.0f} GB "
+                           f"are free; give --n-envs {fit} (or fewer), which keeps the update ratio per env step "
+                           "(sac.env_steps_per_update)")
+
+
 class RunEnvs:
     """The training and evaluation tasks of one run; tasks are made once and re-wrapped per stage.
 
@@ -132,6 +154,7 @@ class RunEnvs:
         monitor_dir.mkdir(parents=True, exist_ok=True)
         files = [str(monitor_dir / f"env{i}.session{session}") for i in range(cfg.n_envs)]
         if cfg.vec_env == "subproc" and cfg.n_envs > 1:
+            check_worker_memory(cfg.n_envs)
             fns = [partial(_stage_env, cfg.to_dict(), str(rep_dir), f) for f in files]
             self._vec = SubprocVecEnv(fns, start_method="spawn")
         else:
