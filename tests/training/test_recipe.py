@@ -55,7 +55,7 @@ def test_presets_carry_the_recipe_and_the_defaults_the_old_setup():
     paper, quick = preset("paper", "walk"), preset("quick", "walk")
     assert paper.n_envs == 64 and paper.update_to_data_ratio == pytest.approx(1 / 64)  # SB3 default per vec step
     assert paper.sac.learning_rate == 5e-4 and paper.sac.buffer_size == 1_000_000
-    assert quick.n_envs == 2 and quick.update_to_data_ratio == pytest.approx(1 / 16)
+    assert quick.n_envs == 2 and quick.update_to_data_ratio == pytest.approx(1 / 4)
     # presets are fresh copies: changing one run's env_kwargs leaves the next preset alone
     paper.env_kwargs["termination"]["max_tracking_rms"] = 9.0
     assert preset("paper", "walk").env_kwargs["termination"]["max_tracking_rms"] == 0.15

@@ -47,14 +47,15 @@ def resolve_emg(emg: EmgData, model: mujoco.MjModel, profile: Profile, side: str
     return targets
 
 
-def _policy_rollouts(run: Path, episodes: int, seed: int, progress: bool, settings: list[str] | None = None):
-    """(model, profile, reference, rollouts, label, muscle_ids) of a trained run (its task, with ``settings``
-    changed)."""
+def _policy_rollouts(run: Path, episodes: int, seed: int, progress: bool, settings: list[str] | None = None,
+                     stage: str | None = None):
+    """(model, profile, reference, rollouts, label, muscle_ids, stage) of a trained run (its task, with
+    ``settings`` changed; the policy of ``stage``, default the last)."""
     try:
         from mshuman.training import load_policy, rollout
     except ImportError as exc:
         raise MshumanError(f"this build has no training package ({exc}); use --policy reference") from exc
-    env, predict = load_policy(run, settings=settings)
+    env, predict = load_policy(run, stage=stage, settings=settings)
     base = env.unwrapped
     model = base.model
     profile = base.profile if hasattr(base, "profile") else base.loaded.profile
@@ -65,7 +66,7 @@ def _policy_rollouts(run: Path, episodes: int, seed: int, progress: bool, settin
         print(f"rolling out {episodes} episode(s) of {run} ...", file=sys.stderr)
     dicts = rollout(env, predict, episodes, seed)
     rollouts = [Rollout.from_dict(d, model, profile, label=label) for d in dicts]
-    return model, profile, reference, rollouts, label, muscle_ids
+    return model, profile, reference, rollouts, label, muscle_ids, predict.stage
 
 
 def _run_label(run: Path) -> str:
@@ -81,7 +82,7 @@ def analyze(run: str | Path | None, out: str | Path, *, policy: str = "run", epi
             seconds: float | None = None, config: AnalysisConfig | None = None,
             video_config: VideoConfig | None = None, video: bool = True, contact_tolerance: float = 0.01,
             reference_cycles: int = 3, command: str | None = None, progress: bool = True,
-            settings: list[str] | None = None) -> dict[str, Path]:
+            settings: list[str] | None = None, stage: str | None = None) -> dict[str, Path]:
     """Analyse a run (or the reference, ``policy="reference"``) and write the report into ``out``.
 
     Args:
@@ -99,6 +100,8 @@ def analyze(run: str | Path | None, out: str | Path, *, policy: str = "run", epi
         settings: task settings of the run changed for the evaluation, ``KEY=VALUE`` items
             (``assist.strength=0``: an assisted policy without its harness;
             :func:`mshuman.training.rollouts.task_settings`).
+        stage: the run's stage whose policy is analysed (``collect`` or ``train``; default the last one with a
+            model or checkpoint).
 
     Returns: file key -> path of every file written (see :data:`mshuman.analysis.report.REPORT_FILES`).
     """
@@ -114,9 +117,9 @@ def analyze(run: str | Path | None, out: str | Path, *, policy: str = "run", epi
         run = Path(run)
         if not run.is_dir():
             raise MshumanError(f"run directory {run} does not exist")
-        model, profile, reference, rollouts, label, muscle_ids = _policy_rollouts(run, episodes, seed, progress,
-                                                                                  settings)
-        meta.update(run=str(run), policy="trained policy", episodes=str(episodes), seed=str(seed))
+        model, profile, reference, rollouts, label, muscle_ids, stage = _policy_rollouts(run, episodes, seed, progress,
+                                                                                         settings, stage)
+        meta.update(run=str(run), policy="trained policy", stage=stage, episodes=str(episodes), seed=str(seed))
         if settings:
             meta["task settings changed for the evaluation"] = ", ".join(settings)
     else:

@@ -18,10 +18,11 @@ Presets (:func:`preset`):
   stage M = 15M env steps and training stage N = 20M on Walk, M = N = 15M on the other two; latent
   dimension d = 50; 64 environments in worker processes, one gradient step per 64 env steps (SB3's default
   of one per vector step), learning rate 5e-4 decaying linearly to 0, buffer 1M.
-* ``quick`` — the whole pipeline on a laptop CPU in minutes: M = 40,000 and N = 20,000 steps (about 4 min
+* ``quick`` — the whole pipeline on a laptop CPU in minutes: M = 40,000 and N = 20,000 steps (about 6 min
   on the legs model with 2 cores), networks (256, 256), batch 256, learning from step 1000, one gradient step
-  per 16 env steps on 2 worker processes, learning rate 1e-3 decaying linearly, d = 20, evaluation of 5
-  episodes every 5000 steps, one torch thread (several threads thrash on busy cores).
+  per 4 env steps on 2 worker processes (at small budgets, steps are what is short: 4 updates per 16 steps
+  learnt 2-3 times faster per step than 1, docs/training.md), learning rate 1e-3 decaying linearly, d = 20,
+  evaluation of 5 episodes every 5000 steps, one torch thread (several threads thrash on busy cores).
 
 Units: steps are environment (control) steps, summed over parallel envs (SB3's ``num_timesteps``); a stage's
 budget is rounded up to whole rollouts of ``train_freq * n_envs`` steps.
@@ -290,7 +291,7 @@ def preset(name: str, task: str = "walk", method: str = "tsht") -> TrainConfig:
         task=task, method=method, preset=name, collect_steps=40_000, train_steps=20_000, device="cpu",
         n_envs=2, vec_env="subproc",
         sac=SacConfig(net_arch_pi=[256, 256], net_arch_qf=[256, 256], batch_size=256, learning_starts=1000,
-                      learning_rate=1e-3, env_steps_per_update=16, buffer_size=300_000, **RECIPE_SAC),
+                      learning_rate=1e-3, env_steps_per_update=4, buffer_size=300_000, **RECIPE_SAC),
         latent=LatentConfig(dim=20, ae_max_epochs=200, ae_patience=10, ae_max_seconds=30.0),
         record=RecordConfig(steps=10_000, percentile=50.0),
         eval=EvalConfig(freq=5000, episodes=5),
