@@ -49,11 +49,12 @@ def test_ray_grid_writes_the_same_table_and_curves(local_ray, tmp_path, monkeypa
     assert "as Ray tasks on the connected cluster (2 CPUs, 0 GPUs)" in captured.err
     assert captured.err.count("max eval return") == 2  # one progress line per run, as with processes
     md = (out / "table.md").read_text()
-    assert md.splitlines()[0] == "| task | Ours (TSHT) | E2E |"
+    assert md.splitlines()[0] == "| task | Ours (TSHT) | E2E | Passive (u = 0) | Random u |"
     assert [r.split("|")[1].strip() for r in md.splitlines()[2:] if r.startswith("| ")] == ["Walking forward"]
     table = list(csv.DictReader((out / "table.csv").open()))
-    assert [(r["task"], r["method"], r["n_seeds"]) for r in table] == [("walk", "tsht", "1"), ("walk", "e2e", "1")]
-    for r in table:
+    assert [(r["task"], r["method"], r["n_seeds"]) for r in table] == [
+        ("walk", "tsht", "1"), ("walk", "e2e", "1"), ("walk", "passive", "2"), ("walk", "random", "2")]
+    for r in table[:2]:
         metrics = json.loads((out / "runs" / f"walk-{r['method']}-seed0" / "metrics.json").read_text())
         assert metrics["complete"] and metrics["env_steps"] == 192
         assert float(r["max_return_mean"]) == pytest.approx(metrics["max_eval_return"], rel=1e-6)
@@ -65,6 +66,8 @@ def test_ray_grid_writes_the_same_table_and_curves(local_ray, tmp_path, monkeypa
 
 def test_resources_follow_the_run_config():
     cfg = preset("quick", "walk", "tsht")
+    assert run_resources(cfg) == {"num_cpus": 2.0, "num_gpus": 0.0}  # the quick preset's 2 worker processes
+    cfg.vec_env = "dummy"
     assert run_resources(cfg) == {"num_cpus": 1.0, "num_gpus": 0.0}
     cfg.device, cfg.vec_env, cfg.n_envs = "cuda", "subproc", 3
     assert run_resources(cfg) == {"num_cpus": 3.0, "num_gpus": 1.0}

@@ -24,14 +24,21 @@ def test_compare_quick_grid_writes_table_and_curves(tmp_path, capsys):
     printed = capsys.readouterr().out
     md = (out / "table.md").read_text()
     header = md.splitlines()[0]
-    assert header == "| task | Ours (TSHT) | E2E |"
+    assert header == "| task | Ours (TSHT) | E2E | Passive (u = 0) | Random u |"
     rows = [line for line in md.splitlines()[2:] if line.startswith("| ")]
     assert [r.split("|")[1].strip() for r in rows] == ["Walking forward", "Human-Exo interaction"]
-    assert all(r.count("±") == 2 for r in rows) and md in printed
+    assert all(r.count("(1 seed)") == 2 for r in rows) and md in printed
     table = list(csv.DictReader((out / "table.csv").open()))
     assert [(r["task"], r["method"], r["n_seeds"]) for r in table] == [
-        ("walk", "tsht", "1"), ("walk", "e2e", "1"), ("exo", "tsht", "1"), ("exo", "e2e", "1")]
+        ("walk", "tsht", "1"), ("walk", "e2e", "1"), ("walk", "passive", "2"), ("walk", "random", "2"),
+        ("exo", "tsht", "1"), ("exo", "e2e", "1"), ("exo", "passive", "2"), ("exo", "random", "2")]
     for r in table:
+        if r["method"] in ("passive", "random"):  # each run evaluated them on its own evaluation episodes
+            runs = [json.loads((out / "runs" / f"{r['task']}-{m}-seed0" / "metrics.json").read_text())
+                    for m in ("tsht", "e2e")]
+            mean = sum(m["baselines"][r["method"]]["return_mean"] for m in runs) / 2
+            assert float(r["max_return_mean"]) == pytest.approx(mean, rel=1e-6)
+            continue
         metrics = json.loads((out / "runs" / f"{r['task']}-{r['method']}-seed0" / "metrics.json").read_text())
         assert float(r["max_return_mean"]) == pytest.approx(metrics["max_eval_return"], rel=1e-6)
         assert metrics["env_steps"] == 192
