@@ -88,3 +88,27 @@ def test_demo_writes_its_outputs(tmp_path, capsys):
     print_summary(summary)
     out = capsys.readouterr().out
     assert summary["video"] in out and summary["joint_angles"] in out and "passive: return" in out
+
+
+@pytest.mark.slow
+def test_pack_copies_one_policy_that_eval_loads(trained_runs, tmp_path, capsys):
+    from mshuman.models.errors import MshumanError
+    from mshuman.training.rollouts import evaluate_episodes, load_policy
+    from mshuman.training.rundir import pack_policy
+
+    run, _ = trained_runs("walk", "tsht")
+    out = tmp_path / "packed"
+    assert main(["pack", str(run), "--stage", "collect", "--out", str(out)]) == 0
+    assert "packed the policy" in capsys.readouterr().out
+    names = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
+    assert "collect/model.zip" in names and "collect/vecnormalize.pkl" in names and "config.json" in names
+    assert not any("replay" in n or "monitor" in n or "tb/" in n for n in names)
+    assert json.loads((out / "packed.json").read_text())["stage"] == "collect"
+    env, predict = load_policy(out)
+    env0, predict0 = load_policy(run, stage="collect")
+    assert predict.stage == "collect"
+    a = evaluate_episodes(env, predict, 1, seed=3)
+    b = evaluate_episodes(env0, predict0, 1, seed=3)
+    assert a["returns"] == pytest.approx(b["returns"])  # the same policy, the same normalisation
+    with pytest.raises(MshumanError, match="not an empty directory"):
+        pack_policy(run, out)

@@ -44,6 +44,14 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_eval)
 
+    p = sub.add_parser("pack", help="copy one trained policy of a run (no replay buffer) into a small run directory",
+                       description="Copy the config, evaluations and one stage's representation, model and "
+                       "observation statistics of RUN into OUT, which mshuman eval and analyze load.")
+    p.add_argument("run", metavar="RUN")
+    p.add_argument("--out", required=True, metavar="OUT", help="new directory")
+    p.add_argument("--stage", default=None, help="stage to pack (collect | train; default the last with a model)")
+    p.set_defaults(func=cmd_pack)
+
     p = sub.add_parser("compare", help="run the task x method grid and write the paper-style table and curves")
     p.add_argument("--tasks", default="walk,exo,prosthetic")
     p.add_argument("--methods", default="tsht,e2e,sar,sar-ours")
@@ -141,6 +149,15 @@ def cmd_eval(args) -> int:
               f"{b['length_mean']:.0f}")
     if res.get("video"):
         print(f"  video: {res['video']}")
+    return 0
+
+
+def cmd_pack(args) -> int:
+    from mshuman.training.rundir import pack_policy
+
+    out = pack_policy(args.run, args.out, stage=args.stage)
+    size = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
+    print(f"packed the policy of {args.run} into {out} ({size / 1e6:.1f} MB)")
     return 0
 
 

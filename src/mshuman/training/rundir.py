@@ -187,3 +187,37 @@ class RunDirectory:
                 return name, ckpt / "model.zip"
         raise MshumanError(f"{self.path} holds no trained policy yet (no model.zip or checkpoint in "
                            f"{', '.join(names)}); train first or --resume the run")
+
+
+PACK_FILES = ("config.json", "metrics.json", "progress.json", "eval.json", "eval.csv")
+
+
+def pack_policy(run_dir: str | Path, out: str | Path, stage: str | None = None) -> Path:
+    """Copy what one trained policy needs into the new directory ``out``: the run's config, metrics and
+    evaluations, and the stage's representation, model (its final one, else its latest checkpoint, written as
+    the stage's ``model.zip``) and observation statistics, without replay buffer, monitors or TensorBoard
+    files. ``out`` is itself a run directory that ``mshuman eval`` and ``mshuman analyze`` load; ``packed.json``
+    says where it came from. Returns ``out``."""
+    run = RunDirectory.open(run_dir)
+    name, model_file = run.policy_file(stage)
+    out = Path(out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise MshumanError(f"{out} exists and is not an empty directory; give a new --out")
+    src_stage = run.stage_dir(name)
+    dst_stage = out / name
+    dst_stage.mkdir(parents=True, exist_ok=True)
+    for f in PACK_FILES:
+        if (run.path / f).is_file():
+            shutil.copy2(run.path / f, out / f)
+    shutil.copytree(src_stage / "representation", dst_stage / "representation")
+    shutil.copy2(model_file, dst_stage / "model.zip")
+    from mshuman.training.sac import NORMALIZER_FILE
+
+    if (model_file.parent / NORMALIZER_FILE).is_file():
+        shutil.copy2(model_file.parent / NORMALIZER_FILE, dst_stage / NORMALIZER_FILE)
+    step = None
+    if model_file.parent != src_stage:  # a checkpoint
+        step = json.loads((model_file.parent / "state.json").read_text()).get("step")
+    write_json_atomic(out / "packed.json", {"from": str(run.path), "stage": name, "model": str(model_file),
+                                             "checkpoint_step": step})
+    return out
