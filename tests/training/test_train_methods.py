@@ -39,6 +39,11 @@ def test_method_trains_end_to_end(task, method, trained_runs):
         d = run / stage.name
         assert (d / "model.zip").is_file() and (d / "representation" / "representation.json").is_file()
         assert not (d / "checkpoints").exists()  # dropped once the stage completes
+        stage_rows = [r for r in json.loads((run / "eval.json").read_text()) if r["stage"] == stage.name]
+        best = json.loads((d / "best" / "best.json").read_text())  # the best-evaluated policy is kept
+        assert best["return_mean"] == max(r["return_mean"] for r in stage_rows)
+        assert (d / "best" / "model.zip").is_file() and (d / "best" / "vecnormalize.pkl").is_file()
+        assert all(len(r["lengths"]) == len(r["returns"]) == 1 for r in stage_rows)  # per-episode, eval.episodes
         monitor = list((d / "monitor").glob("*.monitor.csv"))
         assert monitor and len(monitor[0].read_text().splitlines()) >= 3  # header lines + at least one episode
         assert list((d / "tb").glob("events.out.tfevents.*"))

@@ -112,3 +112,7 @@ def test_pack_copies_one_policy_that_eval_loads(trained_runs, tmp_path, capsys):
     assert a["returns"] == pytest.approx(b["returns"])  # the same policy, the same normalisation
     with pytest.raises(MshumanError, match="not an empty directory"):
         pack_policy(run, out)
+    best = pack_policy(run, tmp_path / "best", stage="collect", best=True)
+    assert json.loads((best / "packed.json").read_text())["best"] is True
+    assert load_policy(best)[1].stage == "collect"
+    assert main(["eval", str(run), "--best", "--episodes", "1"]) == 0

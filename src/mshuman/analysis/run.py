@@ -48,14 +48,14 @@ def resolve_emg(emg: EmgData, model: mujoco.MjModel, profile: Profile, side: str
 
 
 def _policy_rollouts(run: Path, episodes: int, seed: int, progress: bool, settings: list[str] | None = None,
-                     stage: str | None = None):
+                     stage: str | None = None, best: bool = False):
     """(model, profile, reference, rollouts, label, muscle_ids, stage) of a trained run (its task, with
     ``settings`` changed; the policy of ``stage``, default the last)."""
     try:
         from mshuman.training import load_policy, rollout
     except ImportError as exc:
         raise MshumanError(f"this build has no training package ({exc}); use --policy reference") from exc
-    env, predict = load_policy(run, stage=stage, settings=settings)
+    env, predict = load_policy(run, stage=stage, settings=settings, best=best)
     base = env.unwrapped
     model = base.model
     profile = base.profile if hasattr(base, "profile") else base.loaded.profile
@@ -82,7 +82,7 @@ def analyze(run: str | Path | None, out: str | Path, *, policy: str = "run", epi
             seconds: float | None = None, config: AnalysisConfig | None = None,
             video_config: VideoConfig | None = None, video: bool = True, contact_tolerance: float = 0.01,
             reference_cycles: int = 3, command: str | None = None, progress: bool = True,
-            settings: list[str] | None = None, stage: str | None = None) -> dict[str, Path]:
+            settings: list[str] | None = None, stage: str | None = None, best: bool = False) -> dict[str, Path]:
     """Analyse a run (or the reference, ``policy="reference"``) and write the report into ``out``.
 
     Args:
@@ -101,7 +101,7 @@ def analyze(run: str | Path | None, out: str | Path, *, policy: str = "run", epi
             (``assist.strength=0``: an assisted policy without its harness;
             :func:`mshuman.training.rollouts.task_settings`).
         stage: the run's stage whose policy is analysed (``collect`` or ``train``; default the last one with a
-            model or checkpoint).
+            model or checkpoint); ``best``: that stage's best-evaluated policy.
 
     Returns: file key -> path of every file written (see :data:`mshuman.analysis.report.REPORT_FILES`).
     """
@@ -118,8 +118,9 @@ def analyze(run: str | Path | None, out: str | Path, *, policy: str = "run", epi
         if not run.is_dir():
             raise MshumanError(f"run directory {run} does not exist")
         model, profile, reference, rollouts, label, muscle_ids, stage = _policy_rollouts(run, episodes, seed, progress,
-                                                                                         settings, stage)
-        meta.update(run=str(run), policy="trained policy", stage=stage, episodes=str(episodes), seed=str(seed))
+                                                                                         settings, stage, best)
+        meta.update(run=str(run), policy="trained policy" + (" (the stage's best evaluation)" if best else ""),
+                    stage=stage, episodes=str(episodes), seed=str(seed))
         if settings:
             meta["task settings changed for the evaluation"] = ", ".join(settings)
     else:

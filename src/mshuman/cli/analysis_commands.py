@@ -24,6 +24,7 @@ def register(sub) -> None:
                    "reference kinematically (no RUN needed; checks the pipeline end to end)")
     p.add_argument("--episodes", type=int, default=3, help="evaluation episodes (default 3)")
     p.add_argument("--stage", default=None, help="the run's stage to analyse (collect | train; default the last)")
+    p.add_argument("--best", action="store_true", help="the stage's best-evaluated policy instead of its final one")
     p.add_argument("--seed", type=int, default=0, help="seed of the first episode")
     p.add_argument("--seconds", type=float, default=None, help="--policy reference: playback length, s "
                    "(default 4 cycles)")
@@ -74,7 +75,7 @@ def cmd_analyze(args) -> int:
     files = analyze(args.run, args.out, policy=args.policy, episodes=args.episodes, seed=args.seed, emg=args.emg,
                     emg_map=args.emg_map, loaded=loaded, seconds=args.seconds, config=config, video_config=video,
                     video=not args.no_video, command="mshuman " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
-                    settings=args.env, stage=args.stage)
+                    settings=args.env, stage=args.stage, best=args.best)
     summary = json.loads(files["metrics"].read_text())
     if args.json:
         print(json.dumps(summary, indent=2))

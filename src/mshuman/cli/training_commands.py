@@ -39,6 +39,7 @@ def register(sub) -> None:
     p.add_argument("--episodes", type=int, default=5)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--stage", default=None, help="stage to evaluate (collect | train; default the last)")
+    p.add_argument("--best", action="store_true", help="the stage's best-evaluated policy instead of its final one")
     p.add_argument("--video", default=None, metavar="OUT.mp4", help="MP4 of the episodes (25 fps of simulated time)")
     p.add_argument("--muscles", action="store_true", help="draw the muscle paths in the video (slow without a GPU)")
     p.add_argument("--json", action="store_true")
@@ -50,6 +51,7 @@ def register(sub) -> None:
     p.add_argument("run", metavar="RUN")
     p.add_argument("--out", required=True, metavar="OUT", help="new directory")
     p.add_argument("--stage", default=None, help="stage to pack (collect | train; default the last with a model)")
+    p.add_argument("--best", action="store_true", help="the stage's best-evaluated policy instead of its final one")
     p.set_defaults(func=cmd_pack)
 
     p = sub.add_parser("compare", help="run the task x method grid and write the paper-style table and curves")
@@ -135,7 +137,7 @@ def cmd_eval(args) -> int:
     from mshuman.training.rollouts import evaluate_run
 
     res = evaluate_run(args.run, episodes=args.episodes, seed=args.seed, video=args.video, stage=args.stage,
-                       muscles=args.muscles)
+                       muscles=args.muscles, best=args.best)
     if args.json:
         print_json(res)
         return 0
@@ -155,7 +157,7 @@ def cmd_eval(args) -> int:
 def cmd_pack(args) -> int:
     from mshuman.training.rundir import pack_policy
 
-    out = pack_policy(args.run, args.out, stage=args.stage)
+    out = pack_policy(args.run, args.out, stage=args.stage, best=args.best)
     size = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
     print(f"packed the policy of {args.run} into {out} ({size / 1e6:.1f} MB)")
     return 0

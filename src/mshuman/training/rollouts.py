@@ -289,7 +289,7 @@ def rollout(env: gym.Env, predict: Predict, episodes: int = 1, seed: int = 0,
 
 # ---- loading a trained policy ------------------------------------------------------------------------------
 def load_policy(run_dir: str | Path, stage: str | None = None, device: str = "cpu", env_kwargs: dict | None = None,
-                settings: list[str] | None = None):
+                settings: list[str] | None = None, best: bool = False):
     """The run's task in its action representation, and a deterministic ``predict(obs) -> action``.
 
     Args:
@@ -301,6 +301,7 @@ def load_policy(run_dir: str | Path, stage: str | None = None, device: str = "cp
             run's own of the same name.
         settings: task settings changed for this evaluation, ``KEY=VALUE`` with dotted keys for nested ones
             (``assist.strength=0`` keeps the run's other assist settings): :func:`task_settings`.
+        best: the stage's best-evaluated policy (``<stage>/best/``) instead of its final model.
 
     Returns ``(env, predict)``; ``env.unwrapped`` is the task, ``env`` the representation wrapper.
     """
@@ -309,7 +310,7 @@ def load_policy(run_dir: str | Path, stage: str | None = None, device: str = "cp
     from mshuman.training.rundir import RunDirectory
 
     run = RunDirectory.open(run_dir)
-    name, model_path = run.policy_file(stage)
+    name, model_path = run.policy_file(stage, best=best)
     config = run.config()
     if settings:
         config = task_settings(config, settings)
@@ -348,7 +349,7 @@ def _load_sac(path: Path, device: str = "cpu"):
 
 
 def evaluate_run(run_dir: str | Path, episodes: int = 5, seed: int = 0, video: str | Path | None = None,
-                 stage: str | None = None, render_every: int = 2, muscles: bool = False) -> dict:
+                 stage: str | None = None, render_every: int = 2, muscles: bool = False, best: bool = False) -> dict:
     """Deterministic episodes of a run's policy: returns, lengths, tracking errors; optionally an MP4 of them
     (a frame every ``render_every`` control steps; tendon paths drawn when ``muscles``, see
     :func:`video_recorder`).
@@ -358,7 +359,7 @@ def evaluate_run(run_dir: str | Path, episodes: int = 5, seed: int = 0, video: s
     """
     from mshuman.training.rundir import RunDirectory
 
-    env, predict = load_policy(run_dir, stage=stage)
+    env, predict = load_policy(run_dir, stage=stage, best=best)
     config = RunDirectory.open(run_dir).config()
     try:
         baselines = evaluate_baselines(task_of(env), episodes, seed)  # same task settings, same episode seeds

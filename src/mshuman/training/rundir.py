@@ -14,6 +14,7 @@ Layout (``RUN`` is ``mshuman train --out RUN``)::
         representation/       the stage's action representation (load_representation)
         model.zip             final SB3 model of the stage
         vecnormalize.pkl      its observation statistics (SB3 VecNormalize; runs with normalize_obs)
+        best/                 the stage's best-evaluated policy: model.zip, vecnormalize.pkl, best.json
         checkpoints/          while the stage runs: the latest checkpoint step_<n>/{model.zip, vecnormalize.pkl,
                               state.json}, latest.json pointing at it, and replay/ (the replay buffer, saved
                               incrementally: mshuman.training.replay); removed when the stage completes
@@ -160,6 +161,21 @@ class RunDirectory:
             shutil.rmtree(p, ignore_errors=True)
         return d, state["replay_seq"]
 
+    def best_dir(self, stage: str) -> Path:
+        """The stage's best policy by evaluation return (``<stage>/best/``: model.zip, vecnormalize.pkl, best.json)."""
+        return self.stage_dir(stage) / "best"
+
+    def save_best(self, stage: str, model, info: dict, save_extra=None) -> Path:
+        """``model`` as the stage's best policy, with ``info`` (its evaluation) in ``best.json``, written last."""
+        d = self.best_dir(stage)
+        d.mkdir(parents=True, exist_ok=True)
+        if save_extra is not None:
+            save_extra(d)
+        model.save(str(d / "model.tmp.zip"))
+        os.replace(d / "model.tmp.zip", d / "model.zip")
+        write_json_atomic(d / "best.json", info)
+        return d
+
     def save_model(self, stage: str, model) -> Path:
         d = self.stage_dir(stage)
         model.save(str(d / "model.tmp.zip"))
@@ -169,9 +185,10 @@ class RunDirectory:
     def drop_checkpoints(self, stage: str) -> None:
         shutil.rmtree(self.checkpoint_root(stage), ignore_errors=True)
 
-    def policy_file(self, stage: str | None = None) -> tuple[str, Path]:
-        """(stage, model file) of the policy to load: the stage's final model, else its latest checkpoint;
-        with ``stage`` None, the last stage of the method that has either."""
+    def policy_file(self, stage: str | None = None, best: bool = False) -> tuple[str, Path]:
+        """(stage, model file) of the policy to load: the stage's final model, else its latest checkpoint (with
+        ``best``: the stage's best-evaluated policy); with ``stage`` None, the last stage of the method that has
+        one."""
         from mshuman.training.methods import METHODS
 
         config = self.config()
@@ -179,12 +196,19 @@ class RunDirectory:
         if stage is not None and stage not in names:
             raise MshumanError(f"method {config.method} has stages {', '.join(names)}, not {stage!r}")
         for name in ([stage] if stage else list(reversed(names))):
+            if best:
+                if (self.best_dir(name) / "best.json").is_file():
+                    return name, self.best_dir(name) / "model.zip"
+                continue
             final = self.stage_dir(name) / "model.zip"
             if final.is_file():
                 return name, final
             ckpt = self.latest_checkpoint(name)
             if ckpt is not None:
                 return name, ckpt / "model.zip"
+        if best:
+            raise MshumanError(f"{self.path} holds no best policy in {stage or ', '.join(names)} (runs of mshuman "
+                               "before 0.2 kept none); drop --best to load the final model or latest checkpoint")
         raise MshumanError(f"{self.path} holds no trained policy yet (no model.zip or checkpoint in "
                            f"{', '.join(names)}); train first or --resume the run")
 
@@ -192,14 +216,14 @@ class RunDirectory:
 PACK_FILES = ("config.json", "metrics.json", "progress.json", "eval.json", "eval.csv")
 
 
-def pack_policy(run_dir: str | Path, out: str | Path, stage: str | None = None) -> Path:
+def pack_policy(run_dir: str | Path, out: str | Path, stage: str | None = None, best: bool = False) -> Path:
     """Copy what one trained policy needs into the new directory ``out``: the run's config, metrics and
     evaluations, and the stage's representation, model (its final one, else its latest checkpoint, written as
     the stage's ``model.zip``) and observation statistics, without replay buffer, monitors or TensorBoard
     files. ``out`` is itself a run directory that ``mshuman eval`` and ``mshuman analyze`` load; ``packed.json``
     says where it came from. Returns ``out``."""
     run = RunDirectory.open(run_dir)
-    name, model_file = run.policy_file(stage)
+    name, model_file = run.policy_file(stage, best=best)
     out = Path(out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise MshumanError(f"{out} exists and is not an empty directory; give a new --out")
@@ -216,8 +240,10 @@ def pack_policy(run_dir: str | Path, out: str | Path, stage: str | None = None) 
     if (model_file.parent / NORMALIZER_FILE).is_file():
         shutil.copy2(model_file.parent / NORMALIZER_FILE, dst_stage / NORMALIZER_FILE)
     step = None
-    if model_file.parent != src_stage:  # a checkpoint
+    if (model_file.parent / "state.json").is_file():  # a checkpoint
         step = json.loads((model_file.parent / "state.json").read_text()).get("step")
+    elif (model_file.parent / "best.json").is_file():  # the best-evaluated policy
+        step = json.loads((model_file.parent / "best.json").read_text()).get("stage_steps")
     write_json_atomic(out / "packed.json", {"from": str(run.path), "stage": name, "model": str(model_file),
-                                             "checkpoint_step": step})
+                                             "stage_steps": step, "best": bool(best)})
     return out

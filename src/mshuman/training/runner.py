@@ -259,8 +259,14 @@ class _Trainer:
                    "return_mean": res["return_mean"], "return_std": res["return_std"],
                    "return_min": float(np.min(res["returns"])), "return_max": float(np.max(res["returns"])),
                    "length_mean": res["length_mean"], "tracking_rms_mean": res["tracking_rms_mean"],
-                   "diverged": int(np.sum(res["diverged"])), "wall_time_s": self.elapsed()}
+                   "diverged": int(np.sum(res["diverged"])), "wall_time_s": self.elapsed(),
+                   "returns": [float(r) for r in res["returns"]], "lengths": [int(n) for n in res["lengths"]]}
+            best = max((r["return_mean"] for r in self.evals if r["stage"] == stage.name), default=-np.inf)
             self.evals.append(row)
+            if row["return_mean"] > best:  # the stage's best policy so far, kept beside the final one
+                run.save_best(stage.name, model, {k: row[k] for k in ("env_steps", "stage_steps", "return_mean",
+                                                                      "length_mean", "lengths")},
+                              save_extra=lambda d: save_normalizer(vec, d))
             self.state["eval_env_steps"] += int(np.sum(res["lengths"]))
             run.write_evals(self.evals)
             for k in ("return_mean", "length_mean", "tracking_rms_mean"):
