@@ -1,0 +1,22 @@
+"""The trained policies shipped in policies/ load with the recorded observation statistics and still control the
+body: better than the passive and random policies on the same evaluation episodes."""
+
+from pathlib import Path
+
+import pytest
+
+POLICIES = Path(__file__).resolve().parents[2] / "policies"
+
+
+@pytest.mark.parametrize("name", ["legs-walk-tsht"])
+def test_a_committed_policy_beats_passive_and_random_on_the_same_episodes(name, ms_human_dir, monkeypatch):
+    from mshuman.training.rollouts import evaluate_baselines, evaluate_episodes, load_policy, task_of
+
+    monkeypatch.setenv("MSHUMAN_HOME", str(ms_human_dir))
+    env, predict = load_policy(POLICIES / name)
+    seed = 100_000  # the run's own evaluation episodes (EVAL_SEED + 1000 * seed 0)
+    res = evaluate_episodes(env, predict, 2, seed)
+    base = evaluate_baselines(task_of(env), 2, seed)
+    assert res["return_mean"] > 3 * base["passive"]["return_mean"] > 3 * base["random"]["return_mean"]
+    assert res["length_mean"] > 3 * base["passive"]["length_mean"]
+    env.close()
