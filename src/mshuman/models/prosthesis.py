@@ -261,11 +261,14 @@ def _limb_radius(model, data, skin: np.ndarray, g: dict) -> float:
 def _contact_params(model: mujoco.MjModel, foot_ids: np.ndarray) -> dict:
     """Contact settings of the removed foot's first collision geom (the prosthetic foot copies them)."""
     g = int(foot_ids[0])
-    return dict(contype=int(model.geom_contype[g]), conaffinity=int(model.geom_conaffinity[g]),
-                condim=int(model.geom_condim[g]), friction=model.geom_friction[g].copy(),
-                solref=model.geom_solref[g].copy(), solimp=model.geom_solimp[g].copy(),
-                margin=float(model.geom_margin[g]), gap=float(model.geom_gap[g]),
-                priority=int(model.geom_priority[g]), solmix=float(model.geom_solmix[g]))
+    params = dict(contype=int(model.geom_contype[g]), conaffinity=int(model.geom_conaffinity[g]),
+                  condim=int(model.geom_condim[g]), friction=model.geom_friction[g].copy(),
+                  solref=model.geom_solref[g].copy(), solimp=model.geom_solimp[g].copy(),
+                  margin=float(model.geom_margin[g]), gap=float(model.geom_gap[g]),
+                  priority=int(model.geom_priority[g]))
+    if hasattr(model, "geom_solmix"):  # MuJoCo 4.1 removed solmix (the model and the spec's geoms)
+        params["solmix"] = float(model.geom_solmix[g])
+    return params
 
 
 def _delete_references(spec: mujoco.MjSpec, names: dict[str, set[str]], extra_geoms: set[str]) -> None:
