@@ -18,7 +18,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from mshuman.analysis.comparison import BASELINE_TITLES, load_run  # noqa: E402
+from mshuman.analysis.comparison import BASELINE_ORDER, draw_baselines, load_run  # noqa: E402
 
 
 def main() -> None:
@@ -39,11 +39,7 @@ def main() -> None:
             rows = evals[label]
             ax.plot([r["env_steps"] for r in rows], [r[key] for r in rows], label=label, linewidth=1.4)
         base = runs[0][0].baselines
-        for name, style in (("passive", "--"), ("random", ":")):
-            if name in base:
-                value = base[name][key]
-                ax.axhline(value, color="0.25", linestyle=style, linewidth=1.2,
-                           label=f"{BASELINE_TITLES[name]}: {value:.1f}")
+        draw_baselines(ax, {name: base[name][key] for name in BASELINE_ORDER if name in base})
         ax.set_xlabel("environment steps")
         ax.set_ylabel("evaluation return" if key == "return_mean" else "episode length (steps)")
         ax.grid(alpha=0.3)

@@ -30,6 +30,14 @@ METHOD_ORDER = ("tsht", "e2e", "sar", "sar-ours")
 METHOD_TITLES = {"tsht": "Ours (TSHT)", "e2e": "E2E", "sar": "SAR", "sar-ours": "SAR-Ours"}
 BASELINE_ORDER = ("passive", "random")
 BASELINE_TITLES = {"passive": "Passive (u = 0)", "random": "Random u"}
+BASELINE_STYLES = {"passive": "--", "random": ":"}
+
+
+def draw_baselines(ax, values: dict[str, float]) -> None:
+    """The baselines' levels (name -> value) as labelled horizontal lines on a learning-curve axis."""
+    for name, value in values.items():
+        ax.axhline(value, color="0.25", linestyle=BASELINE_STYLES[name], linewidth=1.2,
+                   label=f"{BASELINE_TITLES[name]}: {value:.1f}")
 TASK_ORDER = ("walk", "exo", "prosthetic")
 TASK_TITLES = {"walk": "Walking forward", "exo": "Human-Exo interaction", "prosthetic": "Prosthetic walking"}
 CSV_FIELDS = ("task", "method", "n_seeds", "max_return_mean", "max_return_std", "final_return_mean",
@@ -229,11 +237,12 @@ def plot_learning_curves(runs: list[RunSummary], path: str | Path, dpi: int = 12
                     marker="o" if len(steps) < 12 else None, markersize=3)
             if np.any(std > 0):
                 ax.fill_between(steps, mean - std, mean + std, color=color, alpha=BAND_ALPHA, linewidth=0)
-        for name, style in (("passive", "--"), ("random", ":")):  # the baselines of the same evaluation
+        levels = {}  # the baselines of the same evaluations, mean over the task's runs
+        for name in BASELINE_ORDER:
             vals = [r.baselines[name]["return_mean"] for r in runs if r.task == task and name in r.baselines]
             if vals:
-                ax.axhline(float(np.mean(vals)), color="0.25", linestyle=style, linewidth=1.2,
-                           label=f"{BASELINE_TITLES[name]}: {np.mean(vals):.1f}")
+                levels[name] = float(np.mean(vals))
+        draw_baselines(ax, levels)
         boundaries = {r.second_stage_at for r in runs if r.task == task and r.second_stage_at}
         for b in sorted(boundaries):  # where two-stage methods switch representation (M)
             ax.axvline(b, color="0.6", linestyle=":", linewidth=1.0)

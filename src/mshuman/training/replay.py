@@ -1,7 +1,7 @@
 """Replay-buffer checkpoints that write only what is new.
 
 SB3's ``save_replay_buffer`` pickles the whole buffer at every checkpoint: with the paper's 1M transitions of
-3140-float observations that is 25 GB per checkpoint, and in a 200k-step run of MS-Human-700 checkpoints took
+3140-float observations that is 25 GB per checkpoint (computed: 1M x 3140 x 4 B x 2, observations and next), and in a 200k-step run of MS-Human-700 checkpoints took
 27 % of the wall time. :class:`ReplayStore` instead appends, at each checkpoint, the rows added since the
 previous one (``chunk_<seq>.npz``: their ring positions and the arrays SB3's ``ReplayBuffer`` keeps), and
 writes a full snapshot only when the chunks since the last one would hold more rows than the buffer itself.
@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mshuman.actions.base import write_json_atomic
 from mshuman.models.errors import MshumanError
 
 FIELDS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
@@ -45,9 +46,7 @@ class ReplayStore:
                                "or retrain the stage") from exc
 
     def _write_index(self, index: dict) -> None:
-        tmp = self.dir / (INDEX_FILE + ".tmp")
-        tmp.write_text(json.dumps(index))
-        os.replace(tmp, self.dir / INDEX_FILE)
+        write_json_atomic(self.dir / INDEX_FILE, index)
 
     # ---- saving -------------------------------------------------------------------------------------
     def save(self, buffer, total_rows: int, upto_seq: int = -1) -> int:
