@@ -10,7 +10,7 @@ from mshuman.actions import (
     PcaIcaLatent,
     fit_latent,
 )
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 
 def synthetic_activations(frames=2000, muscles=60, sources=10, seed=0):

@@ -18,7 +18,7 @@ from mshuman.actions import (
     read_meta,
 )
 from mshuman.actions.base import META_FILE
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 
 def _sigmoid(a):

@@ -12,7 +12,7 @@ from mshuman.actions import (
     make_representation,
     read_meta,
 )
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 
 def _latent(env, dim=3):

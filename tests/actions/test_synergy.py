@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from mshuman.actions import SynergyActions, load_representation
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 
 def test_one_hot_cluster_action_excites_exactly_that_cluster(walk_task):

@@ -70,7 +70,7 @@ def test_real_training_rollouts_become_analysis_rollouts(myofullbody):
 
 
 def test_env_settings_of_the_evaluation_parse_nested_and_reject_bad_items():
-    from mshuman.models import MshumanError
+    from mshuman.errors import MshumanError
     from mshuman.training.config import TrainConfig
     from mshuman.training.rollouts import task_settings
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mshuman.analysis.emg import dtw_distance, load_emg_csv, on_off_agreement, parse_mapping, peak_normalise
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 T = np.linspace(0.0, 1.0, 101)
 

@@ -6,7 +6,7 @@ import pytest
 
 from mshuman.analysis.muscle_groups import DEFAULT_GROUPS, group_from_alias, group_muscles, resolve_target
 from mshuman.analysis.rollout import Layout
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 EXPECTED_R = {
     "gluteus_maximus": {"glmax1_r", "glmax2_r", "glmax3_r"},

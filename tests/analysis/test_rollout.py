@@ -7,7 +7,7 @@ import pytest
 
 from mshuman.analysis.gait import detect_events
 from mshuman.analysis.rollout import Rollout, geometric_contact, kinematic_rollout
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 
 @pytest.fixture(scope="module")

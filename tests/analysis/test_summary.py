@@ -8,7 +8,7 @@ from gait_synthetic import JOINTS, expected_rms_deg, layout, rollout
 
 from mshuman.analysis.emg import EmgData
 from mshuman.analysis.summary import AnalysisConfig, EmgTarget, summarise
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 
 @pytest.mark.parametrize("shift", [0.0, 0.05, 0.1, 0.25])

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mshuman.envs.assist import RootAssist, RootHarness
-from mshuman.models import MshumanError
+from mshuman.errors import MshumanError
 
 
 def _zero_steps(env, n: int, phase: float = 0.0):

@@ -19,7 +19,7 @@ import torch
 
 from mshuman.envs.batched import BatchedReference, BatchedState, WalkTerms, _sub_quat, import_warp
 from mshuman.envs.rewards import walk_reward
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 
 @pytest.fixture(params=["ms", "myo"])

@@ -10,7 +10,7 @@ from gymnasium.utils.env_checker import check_env
 from mshuman.envs import ENV_IDS
 from mshuman.envs.base import InvalidActionError
 from mshuman.envs.config import WalkConfig, WalkReward
-from mshuman.models import MshumanError
+from mshuman.errors import MshumanError
 from mshuman.models.muscle import MuscleParams
 
 

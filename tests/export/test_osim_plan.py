@@ -12,7 +12,7 @@ from mshuman.export.osim import (
     _quat_matrix,
     plan_osim,
 )
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 
 @pytest.fixture(scope="module")

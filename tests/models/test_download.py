@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from mshuman.models import MshumanError
+from mshuman.errors import MshumanError
 from mshuman.models.download import download_ms_human_700, safe_extract
 
 TINY_MODEL = "<mujoco model='MS-Human-700-test'><worldbody><body><joint type='hinge'/><geom size='0.1'/></body></worldbody></mujoco>"
@@ -115,8 +115,31 @@ def test_link_inside_destination_is_accepted(tmp_path):
     assert (tmp_path / "dest" / "MS-Human-700.xml").is_file()
 
 
-def test_reinstall_replaces_previous_atomically(tmp_path):
+def test_existing_destination_is_never_replaced(tmp_path):
     dest = tmp_path / "dest"
     safe_extract(_tar(tmp_path / "1.tar.gz", {"r/MS-Human-700.xml": b"one", "r/old.txt": b"o"}), dest)
-    safe_extract(_tar(tmp_path / "2.tar.gz", {"r/MS-Human-700.xml": b"two"}), dest)
-    assert (dest / "MS-Human-700.xml").read_bytes() == b"two" and not (dest / "old.txt").exists()
+    with pytest.raises(MshumanError, match="already holds a copy of MS-Human-700"):
+        safe_extract(_tar(tmp_path / "2.tar.gz", {"r/MS-Human-700.xml": b"two"}), dest)
+    assert (dest / "MS-Human-700.xml").read_bytes() == b"one" and (dest / "old.txt").read_bytes() == b"o"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["1.tar.gz", "2.tar.gz", "dest"]  # no staging left
+
+
+def test_user_files_and_file_destinations_are_refused_before_download(tmp_path):
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep")
+    with pytest.raises(MshumanError, match="already holds files"):
+        download_ms_human_700("http://127.0.0.1:9/never-fetched.tar.gz", dest=mine, with_motion=False)
+    assert (mine / "notes.txt").read_text() == "keep"
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    with pytest.raises(MshumanError, match="is a file"):
+        download_ms_human_700("http://127.0.0.1:9/never-fetched.tar.gz", dest=afile, with_motion=False)
+    assert afile.read_text() == "x" and not (tmp_path / ".afile-old").exists()
+
+
+def test_empty_destination_directory_is_used(tmp_path):
+    dest = tmp_path / "dest"
+    dest.mkdir()
+    safe_extract(_tar(tmp_path / "1.tar.gz", {"r/MS-Human-700.xml": b"one"}), dest)
+    assert (dest / "MS-Human-700.xml").read_bytes() == b"one"

@@ -8,7 +8,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from mshuman.models import MshumanError, load_model
+from mshuman.errors import MshumanError
+from mshuman.models import load_model
 from mshuman.models.exo import (
     BANDAGES, EXO_BODIES, EXO_JOINTS, EXO_MOTORS, ExoDesign, bandage_elongations, bandage_forces, bandage_ids,
     exo_indices,

@@ -1,6 +1,7 @@
 import pytest
 
-from mshuman.models import MshumanError, load_model
+from mshuman.errors import MshumanError
+from mshuman.models import load_model
 from mshuman.models.inspect import summary
 
 TINY = """<mujoco model="tiny">

@@ -2,7 +2,7 @@ import copy
 
 import pytest
 
-from mshuman.models import MshumanError
+from mshuman.errors import MshumanError
 from mshuman.models.profile import derive_profile, name_side, name_stem, packaged_profile
 
 

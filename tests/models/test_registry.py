@@ -1,6 +1,7 @@
 import pytest
 
-from mshuman.models import MshumanError, load_model, resolve
+from mshuman.errors import MshumanError
+from mshuman.models import load_model, resolve
 from mshuman.models.registry import list_models
 
 

@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 from mshuman.motion import ModelReference, default_reference
 from mshuman.motion.kinematics import body_frame, lowest_foot_points
 

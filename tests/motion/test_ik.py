@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 from mshuman.motion.ik import MarkerIK, synthesize_markers
 from mshuman.motion.markers import MarkerSet, derive_marker_set, packaged_marker_set
 

@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 from mshuman.motion import ModelReference, Reference
 
 SMALL = """

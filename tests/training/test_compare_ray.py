@@ -8,7 +8,7 @@ import pytest
 from training_helpers import TINY, best_model
 
 from mshuman.cli import main
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 from mshuman.training import compare, preset
 from mshuman.training.compare import run_grid, run_resources
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from training_helpers import best_model
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 from mshuman.training import TrainConfig, apply_overrides, preset
 from mshuman.training.sac import learning_rate, load_normalizer, save_normalizer, wrap_normalizer
 

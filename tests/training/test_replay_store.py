@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from stable_baselines3.common.buffers import ReplayBuffer
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 from mshuman.training.replay import FIELDS, INDEX_FILE, ReplayStore
 
 OBS = gym.spaces.Box(-10, 10, (5,), np.float32)

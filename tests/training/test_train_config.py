@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 from mshuman.training import TrainConfig, apply_overrides, preset
 
 

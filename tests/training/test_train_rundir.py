@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from mshuman.cli import main
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 from mshuman.training.rundir import RunDirectory
 
 

@@ -48,7 +48,7 @@ def make_representation(env, kind: str, *, latent: LatentModel | None = None, ph
                         weights: dict[str, float] | None = None, mapping: str = "affine") -> ActionRepresentation:
     """Wrap ``env`` in the representation ``kind``; ``latent`` is required for ``latent`` and ``sar``;
     ``mapping`` (``affine`` | ``sigmoid``) maps per-muscle and per-cluster actions to excitations."""
-    from mshuman.models.errors import MshumanError
+    from mshuman.errors import MshumanError
 
     if kind == "muscles":
         return MuscleActions(env, mapping=mapping)

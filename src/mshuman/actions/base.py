@@ -23,15 +23,15 @@ rebuilds it around an environment and refuses one whose muscles differ.
 from __future__ import annotations
 
 import json
-import os
 from abc import abstractmethod
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import gymnasium as gym
 import numpy as np
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
+from mshuman.io import write_json_atomic
 
 META_FILE = "representation.json"
 
@@ -56,34 +56,6 @@ def excitation_from_action(a: np.ndarray, mapping: str = "affine") -> np.ndarray
 def unit_from_symmetric(a: np.ndarray) -> np.ndarray:
     """Map policy actions in [-1, 1] to [0, 1] (``(a + 1) / 2``), clipped: the ``affine`` mapping."""
     return excitation_from_action(a, "affine")
-
-
-def write_json_atomic(path: str | Path, obj: Any) -> Path:
-    """Write JSON to ``path`` through a temporary file and ``os.replace`` (never a half-written file)."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=_json_default) + "\n")
-    os.replace(tmp, path)
-    return path
-
-
-def save_npz_atomic(path: str | Path, **arrays: np.ndarray) -> Path:
-    """``np.savez_compressed`` through a temporary file and ``os.replace``."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez_compressed(tmp, **arrays)
-    os.replace(tmp, path)
-    return path
-
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
 def task_muscles(env: gym.Env) -> list[str]:

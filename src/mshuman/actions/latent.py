@@ -31,13 +31,9 @@ from typing import ClassVar
 import gymnasium as gym
 import numpy as np
 
-from mshuman.actions.base import (
-    ActionRepresentation,
-    register_representation,
-    save_npz_atomic,
-    write_json_atomic,
-)
-from mshuman.models.errors import MshumanError
+from mshuman.actions.base import ActionRepresentation, register_representation
+from mshuman.errors import MshumanError
+from mshuman.io import atomic_path, save_npz_atomic, write_json_atomic
 
 LATENT_KINDS = ("pca-ica", "autoencoder")
 LATENT_META = "latent.json"
@@ -273,11 +269,8 @@ class AutoencoderLatent(LatentModel):
         return {"hidden": list(self.hidden)}
 
     def _save_arrays(self, path: Path) -> None:
-        import os
-
-        tmp = path / "autoencoder.pt.tmp"
-        self._torch.save({"state_dict": self.net.state_dict(), "mean": self.mean, "std": self.std}, tmp)
-        os.replace(tmp, path / "autoencoder.pt")
+        with atomic_path(path / "autoencoder.pt") as tmp:
+            self._torch.save({"state_dict": self.net.state_dict(), "mean": self.mean, "std": self.std}, tmp)
 
     @classmethod
     def _load(cls, path: Path, meta: dict) -> AutoencoderLatent:

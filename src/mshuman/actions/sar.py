@@ -23,7 +23,7 @@ from mshuman.actions.base import (
     register_representation,
 )
 from mshuman.actions.latent import LatentModel
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 SAR_PHI = 0.66  # SAR's blend factor
 

@@ -25,7 +25,7 @@ from mshuman.actions.base import (
     ActionRepresentation,
     register_representation,
 )
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 
 @register_representation

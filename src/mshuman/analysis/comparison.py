@@ -18,13 +18,13 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
+from mshuman.io import atomic_path, write_text_atomic
 
 METHOD_ORDER = ("tsht", "e2e", "sar", "sar-ours")
 METHOD_TITLES = {"tsht": "Ours (TSHT)", "e2e": "E2E", "sar": "SAR", "sar-ours": "SAR-Ours"}
@@ -177,21 +177,14 @@ def _mean_sd(row: dict) -> str:
 def write_table(rows: list[dict], md_path: str | Path, csv_path: str | Path) -> tuple[Path, Path]:
     """Write the Markdown and CSV tables (atomically)."""
     md_path, csv_path = Path(md_path), Path(csv_path)
-    _atomic_text(md_path, markdown_table(rows))
+    write_text_atomic(md_path, markdown_table(rows), parents=True)
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=CSV_FIELDS)
     w.writeheader()
     for r in rows:
         w.writerow(r)
-    _atomic_text(csv_path, buf.getvalue())
+    write_text_atomic(csv_path, buf.getvalue(), parents=True)
     return md_path, csv_path
-
-
-def _atomic_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def mean_curve(runs: list[RunSummary], n_points: int = 50) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -255,10 +248,9 @@ def plot_learning_curves(runs: list[RunSummary], path: str | Path, dpi: int = 12
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=dpi)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi)
     plt.close(fig)
-    os.replace(tmp, path)
     return path
 
 

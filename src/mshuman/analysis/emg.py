@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 PERCENT_COLUMNS = ("gait_percent", "percent", "gait_cycle", "cycle", "%", "pct", "gait_cycle_percent", "phase_percent")
 TIME_COLUMNS = ("time", "t", "time_s", "seconds", "s")

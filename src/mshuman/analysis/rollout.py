@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 from mshuman.models.profile import Profile
 
 SIDES = ("r", "l")  # column order of contact flags and foot positions

@@ -27,7 +27,7 @@ from mshuman.analysis.report import write_partial_report, write_report
 from mshuman.analysis.rollout import Layout, Rollout, kinematic_rollout
 from mshuman.analysis.summary import AnalysisConfig, EmgTarget, NoGaitCycleError, summarise
 from mshuman.analysis.video import VideoConfig
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 from mshuman.models.profile import Profile
 
 POLICIES = ("run", "reference")

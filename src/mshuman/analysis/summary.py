@@ -38,7 +38,7 @@ from mshuman.analysis.gait import (
 )
 from mshuman.analysis.muscle_groups import MUSCLE_GROUPS
 from mshuman.analysis.rollout import Layout, Rollout
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 
 class NoGaitCycleError(MshumanError):

@@ -20,7 +20,7 @@ import mujoco
 import numpy as np
 
 from mshuman.analysis.rollout import Rollout
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 
 @dataclass

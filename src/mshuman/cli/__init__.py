@@ -11,7 +11,7 @@ import importlib
 import json
 import sys
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 COMMAND_MODULES = [
     "mshuman.cli.model_commands",  # info, simulate, render, models

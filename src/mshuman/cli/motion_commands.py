@@ -42,7 +42,7 @@ def register(sub) -> None:
 
 
 def cmd_play(args) -> int:
-    from mshuman.models.errors import MshumanError
+    from mshuman.errors import MshumanError
     from mshuman.motion import default_reference, load_reference, parametric_gait
     from mshuman.motion.kinematics import body_frame
     from mshuman.motion.play import PlayOptions, play
@@ -78,7 +78,7 @@ def cmd_play(args) -> int:
 
 
 def _frame_slice(text: str | None):
-    from mshuman.models.errors import MshumanError
+    from mshuman.errors import MshumanError
 
     if not text:
         return slice(None)

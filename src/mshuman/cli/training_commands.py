@@ -111,7 +111,7 @@ def _overrides(args) -> list[str]:
 
 
 def cmd_train(args) -> int:
-    from mshuman.models.errors import MshumanError
+    from mshuman.errors import MshumanError
     from mshuman.training import apply_overrides, preset, resume, train
 
     if args.resume:
@@ -164,7 +164,7 @@ def cmd_pack(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    from mshuman.models.errors import MshumanError
+    from mshuman.errors import MshumanError
     from mshuman.training.compare import run_grid
 
     if args.runs:

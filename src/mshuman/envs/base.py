@@ -27,7 +27,7 @@ import numpy as np
 from mshuman.envs.assist import RootHarness
 from mshuman.envs.config import WalkConfig, make_config
 from mshuman.envs.observation import ObservationNormaliser
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 from mshuman.models.loading import LoadedModel, compile_spec, load_model
 from mshuman.models.muscle import MuscleParams
 from mshuman.models.profile import Profile, muscle_ids

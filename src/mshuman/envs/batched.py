@@ -47,7 +47,7 @@ import torch
 from mshuman.envs.base import InvalidActionError
 from mshuman.envs.rewards import walk_reward_value
 from mshuman.envs.walk import WalkEnv
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 _HINGE = int(mujoco.mjtJoint.mjJNT_HINGE)
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}

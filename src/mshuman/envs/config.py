@@ -22,7 +22,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from mshuman.envs.assist import RootAssist
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 
 @dataclass

@@ -10,7 +10,7 @@ import numpy as np
 from mshuman.envs.base import MuscleEnv
 from mshuman.envs.config import ExoWalkConfig
 from mshuman.envs.rewards import exo_reward
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 
 def _joint_kind(name: str) -> str:

@@ -80,7 +80,7 @@ from numpy.polynomial import Polynomial
 from scipy.optimize import brentq
 from scipy.spatial.transform import Rotation
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 from mshuman.models.muscle import MuscleParams, force_passive
 
 # MuJoCo world (z up) -> OpenSim ground (y up): a -90 degree turn about x.

@@ -28,7 +28,7 @@ from mshuman.export.osim import (
     plan_osim,
     require_opensim,
 )
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 # Main leg muscles (right side) and the coordinates they cross; names absent from a model are skipped.
 LEG_MOMENT_ARMS: dict[str, tuple[str, ...]] = {

@@ -2,6 +2,7 @@
 
 The archive is downloaded to a temporary file, checked to hold ``MS-Human-700.xml``, and extracted into a
 temporary directory next to the destination, which is then renamed into place (atomic on one filesystem).
+The destination must be new or an empty directory: a download never deletes or renames what a user put there.
 Members with absolute paths, ``..`` components, or links that point outside the destination are refused.
 """
 
@@ -16,7 +17,7 @@ import zipfile
 from pathlib import Path, PurePosixPath
 
 from mshuman import paths
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 MS_HUMAN_700_URL = "https://github.com/LNSGroup/MS-Human-700/archive/refs/heads/main.tar.gz"
 WALKING_GAIT_URL = "https://raw.githubusercontent.com/LNSGroup/msgym/main/msgym/motion_data/walking_gait.npz"
@@ -87,8 +88,19 @@ def _model_root(names: list[str], required: str) -> PurePosixPath:
     return hits[0].parent
 
 
+def check_destination(dest: Path) -> None:
+    """Refuse a destination that is a file or a directory with anything in it (nothing is ever deleted)."""
+    if dest.exists() and not dest.is_dir():
+        raise MshumanError(f"download destination {dest} is a file; name a new or empty directory")
+    if dest.is_dir() and any(dest.iterdir()):
+        held = "a copy of MS-Human-700" if (dest / REQUIRED_FILE).is_file() else "files"
+        raise MshumanError(f"download destination {dest} already holds {held}; name a new or empty directory "
+                           "(mshuman never deletes what a directory holds: remove it yourself to download again)")
+
+
 def safe_extract(archive: Path, dest: Path, required: str = REQUIRED_FILE) -> Path:
-    """Extract the subtree of ``archive`` that holds ``required`` into ``dest``, atomically and safely."""
+    """Extract the subtree of ``archive`` that holds ``required`` into ``dest`` (new or empty), atomically."""
+    check_destination(dest)
     names = _archive_names(archive)
     for n in names:
         _safe_member(n)
@@ -133,14 +145,10 @@ def safe_extract(archive: Path, dest: Path, required: str = REQUIRED_FILE) -> Pa
                         shutil.copyfileobj(src, dst)
         if not (staging / required).is_file():
             raise MshumanError(f"extraction did not produce {required}")
-        old = None
+        check_destination(dest)
         if dest.exists():
-            old = dest.with_name(f".{dest.name}-old")
-            shutil.rmtree(old, ignore_errors=True)
-            os.replace(dest, old)
+            dest.rmdir()  # empty (checked): the staging directory takes its place
         os.replace(staging, dest)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
@@ -162,6 +170,7 @@ def download_ms_human_700(url: str | None = None, motion_url: str | None = None,
     from mshuman.models.registry import ms_human_cache_dir
 
     dest = dest or ms_human_cache_dir()
+    check_destination(dest)  # before the download, not after it
     url = url or MS_HUMAN_700_URL
     with tempfile.TemporaryDirectory(dir=_ensure(dest.parent)) as tmp:
         suffix = ".zip" if url.endswith(".zip") else ".tar.gz"

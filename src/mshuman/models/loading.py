@@ -11,7 +11,7 @@ from pathlib import Path
 
 import mujoco
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 from mshuman.models.profile import Profile, derive_profile, packaged_profile
 from mshuman.models.registry import ModelSource, resolve
 

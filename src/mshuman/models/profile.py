@@ -22,7 +22,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 REGIONS = ("torso", "neck", "arm_r", "arm_l", "leg_r", "leg_l")
 CLUSTERED_REGIONS = ("torso", "neck")  # the paper clusters the torso; limb muscles stay individual

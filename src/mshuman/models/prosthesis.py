@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 from mshuman.models.profile import Profile
 from mshuman.models.variants import VARIANTS, geom_extent
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mshuman import paths
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 DEFAULT_MODEL = "ms-human-700"
 FALLBACK_MODEL = "myofullbody"

@@ -11,7 +11,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 
 def facing_direction(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:

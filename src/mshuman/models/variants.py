@@ -7,7 +7,7 @@ from typing import Callable
 import mujoco
 import numpy as np
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 from mshuman.models.profile import Profile
 
 

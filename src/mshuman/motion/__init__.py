@@ -8,7 +8,7 @@ from __future__ import annotations
 from functools import lru_cache
 from pathlib import Path
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 from mshuman.motion.gait import GaitParameters, parametric_gait
 from mshuman.motion.reference import ModelReference, Reference, load_qpos_cycle
 

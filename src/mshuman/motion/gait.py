@@ -41,7 +41,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 from mshuman.motion.reference import Reference
 
 G = 9.81  # m/s^2

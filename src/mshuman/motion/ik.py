@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 from mshuman.motion.kinematics import JointCoupling, body_frame, lowest_foot_points
 from mshuman.motion.markers import MarkerSet, marker_set_for
 from mshuman.motion.reference import ModelReference, Reference

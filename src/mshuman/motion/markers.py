@@ -28,7 +28,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 from mshuman.motion.kinematics import body_frame
 
 SIDES = {"r": ("R", -1.0), "l": ("L", 1.0)}  # marker prefix, lateral sign in the walking frame (y is left)

@@ -21,7 +21,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 from mshuman.motion.kinematics import body_frame, lowest_points
 from mshuman.motion.reference import ModelReference
 

@@ -21,7 +21,7 @@ import mujoco
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 _SCALAR_JOINTS = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
 

@@ -29,7 +29,7 @@ import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 from mshuman.motion.kinematics import (
     BodyFrame,
     JointCoupling,

@@ -34,7 +34,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 from mshuman.motion.reference import Reference
 
 ROOT_POSE_COLUMNS = ("pelvis_pos_x", "pelvis_pos_y", "pelvis_pos_z",

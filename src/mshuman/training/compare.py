@@ -26,8 +26,8 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 from pathlib import Path
 
-from mshuman.actions.base import write_json_atomic
-from mshuman.models.errors import MshumanError
+from mshuman.io import write_json_atomic
+from mshuman.errors import MshumanError
 from mshuman.training.config import TASKS, TrainConfig, apply_overrides, preset
 from mshuman.training.methods import METHODS
 

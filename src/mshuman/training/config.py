@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 TASKS = {"walk": "mshuman/Walk-v0", "exo": "mshuman/ExoWalk-v0", "prosthetic": "mshuman/ProstheticWalk-v0"}
 TASK_TITLES = {"walk": "Walking forward", "exo": "Human-Exo interaction", "prosthetic": "Prosthetic walking"}
@@ -181,7 +181,7 @@ class TrainConfig:
         return _from_dict(cls, d, source)
 
     def save(self, path: str | Path) -> Path:
-        from mshuman.actions.base import write_json_atomic
+        from mshuman.io import write_json_atomic
 
         return write_json_atomic(path, self.to_dict())
 

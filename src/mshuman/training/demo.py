@@ -15,8 +15,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from mshuman.actions.base import write_json_atomic
-from mshuman.models.errors import MshumanError
+from mshuman.io import write_json_atomic
+from mshuman.errors import MshumanError
 
 DEMO_JOINTS = ("hip_flexion", "knee_angle", "ankle_angle")
 DEMO_MODEL = "ms-human-700-locomotion"  # the demo's model when no model is named and its files are found

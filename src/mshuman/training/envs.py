@@ -17,7 +17,7 @@ from pathlib import Path
 
 import gymnasium as gym
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 
 class StepTimer(gym.Wrapper):

@@ -16,13 +16,12 @@ at the next save, once a checkpoint that holds the snapshot exists: a kill at an
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 
-from mshuman.actions.base import write_json_atomic
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
+from mshuman.io import save_npz_atomic, write_json_atomic
 
 FIELDS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
 INDEX_FILE = "replay.json"  # seq -> rows of that file, and which files are snapshots
@@ -78,9 +77,7 @@ class ReplayStore:
             positions = (saved + np.arange(new)) % size
         seq = (files[-1]["seq"] + 1) if files else 0
         arrays = {name: getattr(buffer, name)[positions] for name in FIELDS if getattr(buffer, name, None) is not None}
-        tmp = self.dir / f"chunk_{seq:06d}.tmp.npz"
-        np.savez(tmp, positions=positions, **arrays)
-        os.replace(tmp, self.dir / f"chunk_{seq:06d}.npz")
+        save_npz_atomic(self.dir / f"chunk_{seq:06d}.npz", compressed=False, positions=positions, **arrays)
         files.append({"seq": seq, "rows": int(len(positions)), "total_rows": int(total_rows), "snapshot": snapshot,
                       "pos": int(buffer.pos), "full": bool(buffer.full)})
         index["files"] = files  # files before a new snapshot go at the next save, once a checkpoint holds it

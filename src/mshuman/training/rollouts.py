@@ -18,7 +18,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
 
 Predict = Callable[[np.ndarray], np.ndarray]
 

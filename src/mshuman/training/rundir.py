@@ -30,12 +30,11 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
 import shutil
 from pathlib import Path
 
-from mshuman.actions.base import write_json_atomic
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
+from mshuman.io import atomic_path, write_json_atomic, write_text_atomic
 from mshuman.training.replay import ReplayStore
 
 EVAL_FIELDS = ("env_steps", "stage", "stage_steps", "return_mean", "return_std", "return_min", "return_max",
@@ -115,9 +114,7 @@ class RunDirectory:
         w.writeheader()
         for r in rows:
             w.writerow(r)
-        tmp = self.path / "eval.csv.tmp"
-        tmp.write_text(buf.getvalue())
-        os.replace(tmp, self.path / "eval.csv")
+        write_text_atomic(self.path / "eval.csv", buf.getvalue())
         self.write_json("eval.json", rows)
 
     def read_evals(self) -> list[dict]:
@@ -150,8 +147,7 @@ class RunDirectory:
         d.mkdir(parents=True, exist_ok=True)
         if save_extra is not None:
             save_extra(d)
-        model.save(str(d / "model.tmp.zip"))
-        os.replace(d / "model.tmp.zip", d / "model.zip")
+        save_model_atomic(model, d / "model.zip")
         rows = int(model.num_timesteps) // int(model.n_envs)  # SB3 adds one row of n_envs transitions per step
         state = {**state, "replay_seq": self.replay_store(stage).save(model.replay_buffer, rows, replay_upto)}
         write_json_atomic(d / "state.json", state)
@@ -171,15 +167,13 @@ class RunDirectory:
         d.mkdir(parents=True, exist_ok=True)
         if save_extra is not None:
             save_extra(d)
-        model.save(str(d / "model.tmp.zip"))
-        os.replace(d / "model.tmp.zip", d / "model.zip")
+        save_model_atomic(model, d / "model.zip")
         write_json_atomic(d / "best.json", info)
         return d
 
     def save_model(self, stage: str, model) -> Path:
         d = self.stage_dir(stage)
-        model.save(str(d / "model.tmp.zip"))
-        os.replace(d / "model.tmp.zip", d / "model.zip")
+        save_model_atomic(model, d / "model.zip")
         return d / "model.zip"
 
     def drop_checkpoints(self, stage: str) -> None:
@@ -247,3 +241,10 @@ def pack_policy(run_dir: str | Path, out: str | Path, stage: str | None = None, 
     write_json_atomic(out / "packed.json", {"from": str(run.path), "stage": name, "model": str(model_file),
                                              "stage_steps": step, "best": bool(best)})
     return out
+
+
+def save_model_atomic(model, path: Path) -> Path:
+    """An SB3 model's ``save`` to ``path`` through :func:`mshuman.io.atomic_path`."""
+    with atomic_path(path) as tmp:
+        model.save(str(tmp))
+    return path

@@ -33,8 +33,9 @@ from mshuman.actions import (
     load_representation,
     make_representation,
 )
-from mshuman.actions.base import META_FILE, save_npz_atomic
-from mshuman.models.errors import MshumanError
+from mshuman.actions.base import META_FILE
+from mshuman.io import save_npz_atomic
+from mshuman.errors import MshumanError
 from mshuman.training.config import TrainConfig
 from mshuman.training.envs import RunEnvs
 from mshuman.training.methods import METHODS, Stage, stage_budget

@@ -9,7 +9,6 @@ checkpoint always holds the policy and a replay buffer with every transition col
 from __future__ import annotations
 
 import math
-import os
 import pickle
 import time
 from collections.abc import Callable
@@ -19,7 +18,8 @@ import numpy as np
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 
-from mshuman.models.errors import MshumanError
+from mshuman.errors import MshumanError
+from mshuman.io import atomic_path
 
 NORMALIZER_FILE = "vecnormalize.pkl"  # beside every model.zip of a run with normalize_obs (SB3 VecNormalize.save)
 
@@ -52,9 +52,8 @@ def save_normalizer(vec, directory: Path) -> None:
     from stable_baselines3.common.vec_env import VecNormalize
 
     if isinstance(vec, VecNormalize):
-        tmp = directory / (NORMALIZER_FILE + ".tmp")
-        vec.save(str(tmp))
-        os.replace(tmp, directory / NORMALIZER_FILE)
+        with atomic_path(directory / NORMALIZER_FILE) as tmp:
+            vec.save(str(tmp))
 
 
 def load_normalizer(directory: Path) -> Callable[[np.ndarray], np.ndarray]:

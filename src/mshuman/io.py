@@ -1,0 +1,68 @@
+"""Atomic file writes: every file mshuman writes goes to a temporary name beside it and is moved into place.
+
+A reader (or a run killed mid-write) therefore sees either the old file or the new one, never half of one.
+:func:`atomic_path` is the one place that does it; the helpers below are its common cases. The temporary
+name keeps the extension (``model.tmp.zip``, ``chunk_000001.tmp.npz``) because the writers of those formats
+(SB3 ``save``, ``np.savez``, matplotlib ``savefig``) choose their format or append a suffix by extension.
+If the write fails (a full or read-only disk), the temporary file is removed and the error propagates.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+
+def temporary_name(path: Path) -> Path:
+    """The temporary sibling of ``path``: ``name.tmp.ext`` (``name.tmp`` when there is no extension)."""
+    return path.with_name(f"{path.stem}.tmp{path.suffix}" if path.suffix else f"{path.name}.tmp")
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path, *, parents: bool = False) -> Iterator[Path]:
+    """Yield a temporary path to write; on success it replaces ``path`` (``os.replace``), on error it goes."""
+    path = Path(path)
+    if parents:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = temporary_name(path)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_text_atomic(path: str | Path, text: str, *, parents: bool = False) -> Path:
+    """Write ``text`` to ``path`` atomically."""
+    with atomic_path(path, parents=parents) as tmp:
+        tmp.write_text(text)
+    return Path(path)
+
+
+def write_json_atomic(path: str | Path, obj: Any, *, parents: bool = False) -> Path:
+    """Write ``obj`` as indented JSON (numpy scalars and arrays, paths allowed) to ``path`` atomically."""
+    return write_text_atomic(path, json.dumps(obj, indent=2, default=json_default) + "\n", parents=parents)
+
+
+def save_npz_atomic(path: str | Path, *, compressed: bool = True, **arrays: np.ndarray) -> Path:
+    """``np.savez_compressed`` (or ``np.savez``) to ``path`` atomically."""
+    with atomic_path(path) as tmp:
+        (np.savez_compressed if compressed else np.savez)(tmp, **arrays)
+    return Path(path)
+
+
+def json_default(o):
+    """JSON for numpy scalars and arrays and paths (``json.dumps(default=...)``)."""
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
