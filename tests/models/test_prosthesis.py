@@ -14,7 +14,7 @@ from mshuman.models.prosthesis import (
     ProsthesisDesign, removed_muscles,
 )
 from mshuman.models.simulate import warnings_raised
-from mshuman.models.variants import geom_extent
+from mshuman.models.geometry import geom_extent
 
 DESIGN = ProsthesisDesign()
 # the muscles whose paths touch the right talus, calcaneus or toes in both models

@@ -4,9 +4,10 @@ against EMG, figures, videos and the report of ``mshuman analyze`` (paper Fig. 2
 ``comparison`` (tables and curves of the method comparison) lives beside these modules.
 """
 
-from mshuman.analysis.gait import SAGITTAL_JOINTS, detect_events, gait_metrics, heel_strikes, normalise_cycles
+from mshuman.analysis.gait import detect_events, gait_metrics, heel_strikes, normalise_cycles
 from mshuman.analysis.rollout import Layout, Rollout, kinematic_rollout
 from mshuman.analysis.summary import AnalysisConfig, AnalysisResult, summarise
+from mshuman.models.profile import SAGITTAL_JOINTS
 
 __all__ = [
     "SAGITTAL_JOINTS", "AnalysisConfig", "AnalysisResult", "Layout", "Rollout", "detect_events", "gait_metrics",

@@ -12,7 +12,7 @@
 
 Sign convention of the joint angles: MS-Human-700 and MyoFullBody use OpenSim's (Rajagopal et al. 2016)
 coordinates, whose positive directions are hip flexion, knee flexion and ankle dorsiflexion, the same as the
-paper's Fig. 6c; :data:`SAGITTAL_JOINTS` keeps a per-joint sign (all +1) for models that differ.
+paper's Fig. 6c; :data:`mshuman.models.profile.SAGITTAL_JOINTS` keeps a per-joint sign (all +1) for models that differ.
 """
 
 from __future__ import annotations
@@ -22,24 +22,8 @@ from itertools import pairwise
 
 import numpy as np
 
-from mshuman.analysis.rollout import SIDES, Rollout
-
-
-@dataclass(frozen=True)
-class SagittalJoint:
-    """A sagittal-plane gait joint: canonical name stem (``hip_flexion`` -> ``hip_flexion_r/l``), plot label,
-    and the sign that turns the model's coordinate into the paper's convention (positive = label)."""
-
-    name: str
-    label: str
-    sign: float = 1.0
-
-
-SAGITTAL_JOINTS = (
-    SagittalJoint("hip_flexion", "hip flexion"),
-    SagittalJoint("knee_angle", "knee flexion"),
-    SagittalJoint("ankle_angle", "ankle dorsiflexion"),
-)
+from mshuman.analysis.rollout import Rollout
+from mshuman.models.profile import SIDES
 
 
 # ---- events ----------------------------------------------------------------------------------------

@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mshuman.analysis.gait import SAGITTAL_JOINTS
 from mshuman.analysis.style import BAND_ALPHA, EMG_COLOR, REFERENCE_STYLE, method_color
 from mshuman.analysis.summary import AnalysisResult
+from mshuman.models.profile import SAGITTAL_JOINTS
 
 SIDE_NAMES = {"r": "right", "l": "left"}
 

@@ -21,9 +21,8 @@ import mujoco
 import numpy as np
 
 from mshuman.errors import MshumanError
-from mshuman.models.profile import Profile
+from mshuman.models.profile import SAGITTAL_JOINTS, SIDES, Profile  # SIDES: column order of contact flags and foot positions
 
-SIDES = ("r", "l")  # column order of contact flags and foot positions
 
 
 @dataclass
@@ -160,7 +159,6 @@ class Layout:
         ``muscle_ids``: the actuator of each column of the rollouts' ``act``/``ctrl`` (a task's muscle order);
         default: column = actuator id.
         """
-        from mshuman.analysis.gait import SAGITTAL_JOINTS
         from mshuman.analysis.muscle_groups import resolve_groups
 
         joints = {}

@@ -28,7 +28,6 @@ import numpy as np
 
 from mshuman.analysis.emg import EmgComparison, EmgData, compare
 from mshuman.analysis.gait import (
-    SAGITTAL_JOINTS,
     GaitEvents,
     GaitMetric,
     detect_events,
@@ -39,6 +38,7 @@ from mshuman.analysis.gait import (
 from mshuman.analysis.muscle_groups import MUSCLE_GROUPS
 from mshuman.analysis.rollout import Layout, Rollout
 from mshuman.errors import MshumanError
+from mshuman.models.profile import SAGITTAL_JOINTS
 
 
 class NoGaitCycleError(MshumanError):

@@ -30,13 +30,12 @@ from mshuman.envs.observation import ObservationNormaliser
 from mshuman.errors import MshumanError
 from mshuman.models.loading import LoadedModel, compile_spec, load_model
 from mshuman.models.muscle import MuscleParams
-from mshuman.models.profile import Profile, muscle_ids
+from mshuman.models.profile import Profile, muscle_ids, sagittal_joint_names
 
 _FREE, _BALL = int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL)
 _SLIDE, _HINGE = int(mujoco.mjtJoint.mjJNT_SLIDE), int(mujoco.mjtJoint.mjJNT_HINGE)
 _BAD_STATE_WARNINGS = np.array([int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQVEL),
                                 int(mujoco.mjtWarning.mjWARN_BADQACC)])
-SAGITTAL_JOINTS = ("hip_flexion_r", "knee_angle_r", "ankle_angle_r", "hip_flexion_l", "knee_angle_l", "ankle_angle_l")
 LOCK_PREFIX = "mshuman_lock_"
 
 
@@ -207,7 +206,7 @@ def joint_sets(model: mujoco.MjModel, profile: Profile, muscles: np.ndarray, ref
     names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in tracked]
     tracked_q = np.array([int(model.jnt_qposadr[j]) for j in tracked], dtype=int)
     tracked_v = np.concatenate([root_dofs, [int(model.jnt_dofadr[j]) for j in tracked]]).astype(int)
-    sag_names = [profile.joint_names.get(c, c) for c in SAGITTAL_JOINTS]
+    sag_names = [profile.joint_names.get(c, c) for c in sagittal_joint_names()]
     sag_names = [n for n in sag_names if jid(n) >= 0 and jid(n) in tracked]
     arms = arm_bodies(model, profile)
     spine = {jid(n) for n in profile.free_spine_joints}

@@ -35,7 +35,7 @@ import numpy as np
 
 from mshuman.errors import MshumanError
 from mshuman.models.profile import Profile
-from mshuman.models.variants import VARIANTS, geom_extent
+from mshuman.models.geometry import geom_extent
 
 SIDES = ("r", "l")
 # exo joint -> the canonical human joint it is aligned with (a profile's ``joint_names`` gives the model's name)
@@ -438,6 +438,3 @@ def _align_keyframes(spec: mujoco.MjSpec, profile: Profile) -> None:
             jh = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, profile.joint_names.get(human, human))
             qpos[model.jnt_qposadr[je]] = qpos[model.jnt_qposadr[jh]]
         key.qpos = qpos
-
-
-VARIANTS["exo"] = exo_variant

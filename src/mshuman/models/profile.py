@@ -27,6 +27,8 @@ from mshuman.errors import MshumanError
 REGIONS = ("torso", "neck", "arm_r", "arm_l", "leg_r", "leg_l")
 CLUSTERED_REGIONS = ("torso", "neck")  # the paper clusters the torso; limb muscles stay individual
 
+SIDES = ("r", "l")  # canonical side suffixes, in this order everywhere (contact columns, joint lists)
+
 # Canonical joint names used by motion, tasks and analysis; a profile maps each to the model's own name.
 GAIT_JOINTS = tuple(
     f"{j}_{s}"
@@ -35,6 +37,33 @@ GAIT_JOINTS = tuple(
 )
 ROOT_COORDS = ("pelvis_tx", "pelvis_ty", "pelvis_tz", "pelvis_tilt", "pelvis_list", "pelvis_rotation")
 KEY_BODY_ROLES = ("pelvis", "torso", "head", "foot_r", "foot_l", "toes_r", "toes_l", "hand_r", "hand_l")
+
+
+@dataclass(frozen=True)
+class SagittalJoint:
+    """A sagittal-plane gait joint: canonical name stem (``hip_flexion`` -> ``hip_flexion_r/l``), plot label,
+    and the sign that turns the model's coordinate into the paper's convention (positive = label).
+
+    MS-Human-700 and MyoFullBody use OpenSim's (Rajagopal et al. 2016) coordinates, whose positive directions
+    are hip flexion, knee flexion and ankle dorsiflexion, the same as the paper's Fig. 6c (all signs +1).
+    """
+
+    name: str
+    label: str
+    sign: float = 1.0
+
+
+# The hip, knee and ankle of Fig. 6c: what tasks report, analysis plots and the gait criteria measure.
+SAGITTAL_JOINTS = (
+    SagittalJoint("hip_flexion", "hip flexion"),
+    SagittalJoint("knee_angle", "knee flexion"),
+    SagittalJoint("ankle_angle", "ankle dorsiflexion"),
+)
+
+
+def sagittal_joint_names() -> tuple[str, ...]:
+    """Canonical names of the sagittal joints, right side first: hip_flexion_r, knee_angle_r, ..., ankle_angle_l."""
+    return tuple(f"{j.name}_{s}" for s in SIDES for j in SAGITTAL_JOINTS)
 
 
 @dataclass

@@ -28,7 +28,7 @@ import numpy as np
 
 from mshuman.errors import MshumanError
 from mshuman.models.profile import Profile
-from mshuman.models.variants import VARIANTS, geom_extent
+from mshuman.models.geometry import geom_extent
 
 REMOVED_BODIES: tuple[str, ...] = ("talus_r", "calcn_r", "toes_r")  # removed with every body under them
 PROSTHESIS_BODIES: tuple[str, ...] = ("prosthesis_socket", "prosthesis_pylon", "prosthesis_foot")
@@ -407,6 +407,3 @@ def _build_crutch(spec, model, standing, hand: int, fwd, right, up, sole: float,
             spec.add_pair(name=f"{CRUTCH_TIP}_{g.name}", geomname1=CRUTCH_TIP, geomname2=g.name, condim=3,
                           friction=list(design.tip_friction), solref=list(design.tip_solref),
                           solimp=list(design.tip_solimp))
-
-
-VARIANTS["prosthesis"] = prosthesis_variant

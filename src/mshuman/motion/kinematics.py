@@ -21,7 +21,7 @@ import mujoco
 import numpy as np
 
 from mshuman.errors import MshumanError
-from mshuman.models.variants import geom_extent
+from mshuman.models.geometry import geom_extent
 
 _HINGE, _SLIDE = int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)
 _FREE, _BALL = int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL)
