@@ -64,7 +64,7 @@ def test_marker_set_errors(tmp_path, ms_human):
 
 
 def test_too_few_markers(solver):
-    from mshuman.motion.sources import MarkerData
+    from mshuman.motion.markers import MarkerData
 
     data = MarkerData(["RASI", "Q1", "Q2"], np.zeros((3, 3, 3)), 100.0, source="lab.trc")
     with pytest.raises(MshumanError, match="only 1 of the marker set"):

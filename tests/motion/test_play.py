@@ -52,7 +52,8 @@ def test_play_command_errors(capsys, tmp_path):
 def test_ik_command(ms_human, walking_gait_file, tmp_path, capsys):
     from mshuman.motion import load_reference
     from mshuman.motion.ik import MarkerIK, synthesize_markers
-    from mshuman.motion.sources import MarkerData, write_trc
+    from mshuman.motion.markers import MarkerData
+    from mshuman.motion.sources import write_trc
 
     truth = np.load(walking_gait_file)["qpos_traj"][:30:3]
     markers = synthesize_markers(MarkerIK(ms_human), truth, 100 / 3)

@@ -7,6 +7,7 @@ import pytest
 
 from mshuman.errors import MshumanError
 from mshuman.motion import Reference, load_reference, parametric_gait, sources
+from mshuman.motion.markers import MarkerData
 
 
 def _csv(tmp_path, header="# units: degrees\n", columns="time,hip_flexion_r,knee_angle_r,knee_angle_translation2_r",
@@ -56,7 +57,7 @@ def test_npz_and_csv_round_trip(tmp_path, myofullbody):
 
 def test_marker_files_round_trip(tmp_path):
     rng = np.random.default_rng(0)
-    markers = sources.MarkerData(["A", "B", "C"], rng.normal(size=(5, 3, 3)), 120.0)
+    markers = MarkerData(["A", "B", "C"], rng.normal(size=(5, 3, 3)), 120.0)
     markers.positions[2, 1] = np.nan  # a missing marker
     for path in (sources.write_trc(markers, tmp_path / "m.trc"), sources.write_c3d(markers, tmp_path / "m.c3d")):
         back = sources.read_markers(path)

@@ -5,18 +5,16 @@ Entry point for tasks: :func:`default_reference` gives the walking reference of 
 
 from __future__ import annotations
 
-from functools import lru_cache
 from pathlib import Path
 
 from mshuman.errors import MshumanError
 from mshuman.motion.gait import GaitParameters, parametric_gait
-from mshuman.motion.reference import ModelReference, Reference, load_qpos_cycle
-
-WALKING_CYCLE = "ms_human_700_walking_gait.npz"
-MS_HUMAN_FILE = "MS-Human-700.xml"
+from mshuman.motion.reference import ModelReference, Reference
+from mshuman.motion.sources import WALKING_CYCLE, is_ms_human, load_qpos_cycle, shared_cycle
 
 __all__ = [
     "WALKING_CYCLE",
+    "is_ms_human",
     "GaitParameters",
     "ModelReference",
     "Reference",
@@ -26,48 +24,6 @@ __all__ = [
     "parametric_gait",
     "shared_cycle",
 ]
-
-
-def is_ms_human(loaded) -> bool:
-    """True for MS-Human-700 and its family (legs/arm models, exo/prosthesis variants)."""
-    return loaded.source.name.startswith("ms-human-700")
-
-
-@lru_cache(maxsize=4)
-def _cycle_for(cycle_path: str, model_path: str) -> Reference:
-    from mshuman.models.loading import compile_spec, load_spec, profile_for
-    from mshuman.models.registry import ModelSource
-
-    spec = load_spec(model_path)
-    model = compile_spec(spec, model_path)
-    profile = profile_for(ModelSource("ms-human-700", Path(model_path), "motion"), model)
-    return load_qpos_cycle(cycle_path, model, profile=profile)
-
-
-def shared_cycle(loaded=None, path: str | Path | None = None) -> Reference | None:
-    """The shared MS-Human-700 walking cycle as a :class:`Reference`, or None when the file is absent.
-
-    The cycle's ``qpos_traj`` is in the qpos order of ``MS-Human-700.xml``; it is read with that model
-    (next to ``loaded``'s file when ``loaded`` is an MS-Human-700-family model, else the one the registry
-    finds). Loaded once per process.
-    """
-    from mshuman import paths
-    from mshuman.models.registry import resolve
-
-    path = Path(path) if path else paths.find_motion_file(WALKING_CYCLE)
-    if path is None:
-        return None
-    model_path = None
-    if loaded is not None and is_ms_human(loaded) and (loaded.source.path.parent / MS_HUMAN_FILE).is_file():
-        model_path = loaded.source.path.parent / MS_HUMAN_FILE
-    else:
-        try:
-            source = resolve("ms-human-700")
-        except MshumanError as exc:
-            raise MshumanError(f"the walking cycle {path} is in the joint order of MS-Human-700.xml, which was "
-                               f"not found: {exc}") from exc
-        model_path = source.path
-    return _cycle_for(str(path), str(model_path))
 
 
 def load_reference(path: str | Path, loaded=None, **options) -> Reference:

@@ -24,9 +24,8 @@ import numpy as np
 
 from mshuman.errors import MshumanError
 from mshuman.motion.kinematics import JointCoupling, body_frame, lowest_foot_points
-from mshuman.motion.markers import MarkerSet, marker_set_for
+from mshuman.motion.markers import MarkerData, MarkerSet, marker_set_for
 from mshuman.motion.reference import ModelReference, Reference
-from mshuman.motion.sources import MarkerData
 
 
 @dataclass

@@ -55,6 +55,53 @@ TRUNK_LANDMARKS: dict[str, tuple[float, float, float]] = {  # on the torso key b
 
 
 @dataclass
+class MarkerData:
+    """Marker trajectories: ``positions`` (T, M, 3) in metres (NaN where a marker is missing), ``names``
+    (M,), ``framerate`` (Hz), ``source`` file."""
+
+    names: list[str]
+    positions: np.ndarray
+    framerate: float
+    source: str = ""
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def n_frames(self) -> int:
+        return self.positions.shape[0]
+
+    def to_z_up(self, up: str = "z") -> MarkerData:
+        """The same markers in a z-up frame, from a lab whose vertical axis is ``up`` ("x", "y" or "z").
+
+        y-up labs (OpenSim: x forward, y up, z right) map to x forward, y left, z up: ``(x, -z, y)``; x-up
+        labs cycle the axes ``(y, z, x)``.
+        """
+        p = self.positions
+        if up == "z":
+            return self
+        if up == "y":
+            q = np.stack([p[..., 0], -p[..., 2], p[..., 1]], axis=-1)
+        elif up == "x":
+            q = np.stack([p[..., 1], p[..., 2], p[..., 0]], axis=-1)
+        else:
+            raise MshumanError(f"up axis must be x, y or z, not {up!r}")
+        return MarkerData(list(self.names), q, self.framerate, self.source, dict(self.meta, up=up))
+
+    def frames(self, index: slice) -> MarkerData:
+        """A slice of the frames (the frame rate divides by the slice's step)."""
+        step = index.step or 1
+        if step < 1:
+            raise MshumanError("frame step must be positive")
+        pos = self.positions[index]
+        if len(pos) == 0:
+            raise MshumanError(f"{self.source}: no frames in {index.start}:{index.stop} (the file has {self.n_frames})")
+        return MarkerData(list(self.names), pos, self.framerate / step, self.source, dict(self.meta))
+
+    def subset(self, names: list[str]) -> MarkerData:
+        idx = [self.names.index(n) for n in names]
+        return MarkerData(list(names), self.positions[:, idx], self.framerate, self.source, dict(self.meta))
+
+
+@dataclass
 class MarkerSet:
     """Virtual markers: ``markers`` name -> (body name, offset (3,) in the body frame, m)."""
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -23,7 +22,7 @@ from scipy.interpolate import CubicSpline
 
 from mshuman.errors import MshumanError
 
-_SCALAR_JOINTS = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+SCALAR_JOINT_TYPES = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
 
 
 @dataclass
@@ -108,7 +107,7 @@ class Reference:
         used = 0
         for j in range(model.njnt):
             name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j)
-            if name in self.coords and int(model.jnt_type[j]) in _SCALAR_JOINTS:
+            if name in self.coords and int(model.jnt_type[j]) in SCALAR_JOINT_TYPES:
                 adr = model.jnt_qposadr[j]
                 table[:, adr] = self.coords[name]
                 used += 1
@@ -189,7 +188,7 @@ class ModelReference:
         self._scalar_q, self._scalar_v, self._quat_v = [], [], []
         for j in range(model.njnt):
             qa, va, jt = int(model.jnt_qposadr[j]), int(model.jnt_dofadr[j]), model.jnt_type[j]
-            if int(jt) in _SCALAR_JOINTS:
+            if int(jt) in SCALAR_JOINT_TYPES:
                 self._scalar_q.append(qa)
                 self._scalar_v.append(va)
             elif jt == mujoco.mjtJoint.mjJNT_FREE:
@@ -305,40 +304,3 @@ class ModelReference:
                 v[:, va + 1] = 2 * (w0 * c0 + x0 * d0 - y0 * a0 - z0 * b0)
                 v[:, va + 2] = 2 * (w0 * d0 - x0 * c0 + y0 * b0 - z0 * a0)
         return v[0] if np.ndim(t) == 0 else v
-
-
-def load_qpos_cycle(path: str | Path, model: mujoco.MjModel, forward: str = "pelvis_tx", profile=None) -> Reference:
-    """The MS-Human-700 walking cycle (``qpos_traj`` in ``model``'s qpos order, 100 Hz) as a Reference.
-
-    Besides the named coordinates, the pelvis pose of every frame is computed by forward kinematics on
-    ``model`` (``root_pos``/``root_quat``), with ``meta`` ``leg_length`` and ``foot_clearance``, so that the
-    cycle can be retargeted onto models with another root (``profile`` gives the foot geoms; optional).
-    """
-    from mshuman.motion.kinematics import body_frame
-    from mshuman.motion.retarget import pelvis_poses, per_frame_lowest
-
-    path = Path(path)
-    if not path.is_file():
-        raise MshumanError(f"motion file {path} not found; `mshuman models download ms-human-700` fetches it")
-    with np.load(path, allow_pickle=False) as z:
-        missing = {"qpos_traj", "framerate"} - set(z.files)
-        if missing:
-            raise MshumanError(f"{path}: missing arrays {sorted(missing)}")
-        q = z["qpos_traj"]
-        meta = {k: float(z[k]) for k in ("velocity", "period", "stride") if k in z.files}
-        rate = float(z["framerate"])
-    if q.ndim != 2 or q.shape[1] != model.nq:
-        raise MshumanError(f"{path}: qpos_traj has shape {q.shape}, the model has nq = {model.nq}")
-    coords, linear = {}, []
-    for j in range(model.njnt):
-        if int(model.jnt_type[j]) in _SCALAR_JOINTS:
-            name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j)
-            coords[name] = q[:, model.jnt_qposadr[j]]
-            if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_SLIDE:
-                linear.append(name)
-    frame = body_frame(model, profile)
-    root_pos, root_quat = pelvis_poses(model, frame, q)
-    extra = {"leg_length": frame.leg_length, "foot_clearance": float(np.mean(per_frame_lowest(model, frame, q)))}
-    return Reference(coords, rate, cyclic=True, period=meta.get("period"), velocity=meta.get("velocity"),
-                     stride=meta.get("stride"), forward=forward, root_pos=root_pos, root_quat=root_quat,
-                     source=str(path), meta=extra, linear=tuple(linear))

@@ -28,14 +28,17 @@ from __future__ import annotations
 
 import csv
 import difflib
-from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
 from mshuman.errors import MshumanError
-from mshuman.motion.reference import Reference
+from mshuman.motion.kinematics import body_frame
+from mshuman.motion.markers import MarkerData
+from mshuman.motion.reference import SCALAR_JOINT_TYPES, Reference
+from mshuman.motion.retarget import pelvis_poses, per_frame_lowest
 
 ROOT_POSE_COLUMNS = ("pelvis_pos_x", "pelvis_pos_y", "pelvis_pos_z",
                      "pelvis_quat_w", "pelvis_quat_x", "pelvis_quat_y", "pelvis_quat_z")
@@ -279,53 +282,6 @@ def save_npz(reference: Reference, path: str | Path, **extra) -> Path:
 
 
 # ---- markers ---------------------------------------------------------------------------------------
-@dataclass
-class MarkerData:
-    """Marker trajectories: ``positions`` (T, M, 3) in metres (NaN where a marker is missing), ``names``
-    (M,), ``framerate`` (Hz), ``source`` file."""
-
-    names: list[str]
-    positions: np.ndarray
-    framerate: float
-    source: str = ""
-    meta: dict = field(default_factory=dict)
-
-    @property
-    def n_frames(self) -> int:
-        return self.positions.shape[0]
-
-    def to_z_up(self, up: str = "z") -> MarkerData:
-        """The same markers in a z-up frame, from a lab whose vertical axis is ``up`` ("x", "y" or "z").
-
-        y-up labs (OpenSim: x forward, y up, z right) map to x forward, y left, z up: ``(x, -z, y)``; x-up
-        labs cycle the axes ``(y, z, x)``.
-        """
-        p = self.positions
-        if up == "z":
-            return self
-        if up == "y":
-            q = np.stack([p[..., 0], -p[..., 2], p[..., 1]], axis=-1)
-        elif up == "x":
-            q = np.stack([p[..., 1], p[..., 2], p[..., 0]], axis=-1)
-        else:
-            raise MshumanError(f"up axis must be x, y or z, not {up!r}")
-        return MarkerData(list(self.names), q, self.framerate, self.source, dict(self.meta, up=up))
-
-    def frames(self, index: slice) -> MarkerData:
-        """A slice of the frames (the frame rate divides by the slice's step)."""
-        step = index.step or 1
-        if step < 1:
-            raise MshumanError("frame step must be positive")
-        pos = self.positions[index]
-        if len(pos) == 0:
-            raise MshumanError(f"{self.source}: no frames in {index.start}:{index.stop} (the file has {self.n_frames})")
-        return MarkerData(list(self.names), pos, self.framerate / step, self.source, dict(self.meta))
-
-    def subset(self, names: list[str]) -> MarkerData:
-        idx = [self.names.index(n) for n in names]
-        return MarkerData(list(names), self.positions[:, idx], self.framerate, self.source, dict(self.meta))
-
-
 _LENGTH_UNITS = {"m": 1.0, "mm": 1e-3, "cm": 1e-2, "dm": 0.1, "in": 0.0254}
 
 
@@ -467,8 +423,6 @@ def load_reference(path: str | Path, loaded=None, *, units: str | None = None, c
         with np.load(path, allow_pickle=False) as z:
             is_cycle = "qpos_traj" in z.files
         if is_cycle:
-            from mshuman.motion import shared_cycle
-
             return shared_cycle(loaded, path)
         return read_npz(path, model, profile, units=units, cyclic=cyclic, target_model=target)
     if suffix == ".csv":
@@ -485,3 +439,84 @@ def load_reference(path: str | Path, loaded=None, *, units: str | None = None, c
             ref.cyclic = cyclic
         return ref
     raise MshumanError(f"{path}: unknown reference format {suffix!r}; use .npz, .csv, .trc or .c3d")
+
+
+# ---- the MS-Human-700 walking cycle (qpos_traj in MS-Human-700.xml's layout) --------------------------
+WALKING_CYCLE = "ms_human_700_walking_gait.npz"
+MS_HUMAN_FILE = "MS-Human-700.xml"
+
+
+def load_qpos_cycle(path: str | Path, model: mujoco.MjModel, forward: str = "pelvis_tx", profile=None) -> Reference:
+    """The MS-Human-700 walking cycle (``qpos_traj`` in ``model``'s qpos order, 100 Hz) as a Reference.
+
+    Besides the named coordinates, the pelvis pose of every frame is computed by forward kinematics on
+    ``model`` (``root_pos``/``root_quat``), with ``meta`` ``leg_length`` and ``foot_clearance``, so that the
+    cycle can be retargeted onto models with another root (``profile`` gives the foot geoms; optional).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise MshumanError(f"motion file {path} not found; `mshuman models download ms-human-700` fetches it")
+    with np.load(path, allow_pickle=False) as z:
+        missing = {"qpos_traj", "framerate"} - set(z.files)
+        if missing:
+            raise MshumanError(f"{path}: missing arrays {sorted(missing)}")
+        q = z["qpos_traj"]
+        meta = {k: float(z[k]) for k in ("velocity", "period", "stride") if k in z.files}
+        rate = float(z["framerate"])
+    if q.ndim != 2 or q.shape[1] != model.nq:
+        raise MshumanError(f"{path}: qpos_traj has shape {q.shape}, the model has nq = {model.nq}")
+    coords, linear = {}, []
+    for j in range(model.njnt):
+        if int(model.jnt_type[j]) in SCALAR_JOINT_TYPES:
+            name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j)
+            coords[name] = q[:, model.jnt_qposadr[j]]
+            if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_SLIDE:
+                linear.append(name)
+    frame = body_frame(model, profile)
+    root_pos, root_quat = pelvis_poses(model, frame, q)
+    extra = {"leg_length": frame.leg_length, "foot_clearance": float(np.mean(per_frame_lowest(model, frame, q)))}
+    return Reference(coords, rate, cyclic=True, period=meta.get("period"), velocity=meta.get("velocity"),
+                     stride=meta.get("stride"), forward=forward, root_pos=root_pos, root_quat=root_quat,
+                     source=str(path), meta=extra, linear=tuple(linear))
+
+
+def is_ms_human(loaded) -> bool:
+    """True for MS-Human-700 and its family (legs/arm models, exo/prosthesis variants)."""
+    return loaded.source.name.startswith("ms-human-700")
+
+
+@lru_cache(maxsize=4)
+def _cycle_for(cycle_path: str, model_path: str) -> Reference:
+    from mshuman.models.loading import compile_spec, load_spec, profile_for
+    from mshuman.models.registry import ModelSource
+
+    spec = load_spec(model_path)
+    model = compile_spec(spec, model_path)
+    profile = profile_for(ModelSource("ms-human-700", Path(model_path), "motion"), model)
+    return load_qpos_cycle(cycle_path, model, profile=profile)
+
+
+def shared_cycle(loaded=None, path: str | Path | None = None) -> Reference | None:
+    """The shared MS-Human-700 walking cycle as a :class:`Reference`, or None when the file is absent.
+
+    The cycle's ``qpos_traj`` is in the qpos order of ``MS-Human-700.xml``; it is read with that model
+    (next to ``loaded``'s file when ``loaded`` is an MS-Human-700-family model, else the one the registry
+    finds). Loaded once per process.
+    """
+    from mshuman import paths
+    from mshuman.models.registry import resolve
+
+    path = Path(path) if path else paths.find_motion_file(WALKING_CYCLE)
+    if path is None:
+        return None
+    model_path = None
+    if loaded is not None and is_ms_human(loaded) and (loaded.source.path.parent / MS_HUMAN_FILE).is_file():
+        model_path = loaded.source.path.parent / MS_HUMAN_FILE
+    else:
+        try:
+            source = resolve("ms-human-700")
+        except MshumanError as exc:
+            raise MshumanError(f"the walking cycle {path} is in the joint order of MS-Human-700.xml, which was "
+                               f"not found: {exc}") from exc
+        model_path = source.path
+    return _cycle_for(str(path), str(model_path))
