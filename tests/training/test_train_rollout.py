@@ -76,7 +76,7 @@ def test_tsht_with_the_autoencoder_latent(tmp_path):
 def test_demo_writes_its_outputs(tmp_path, capsys):
     from training_helpers import TINY, best_model
 
-    from mshuman.training.demo import print_summary, run_demo
+    from mshuman.analysis.demo import print_summary, run_demo
 
     sets = [f"{k}={json.dumps(v)}" for k, v in TINY.items()]
     summary = run_demo(tmp_path / "demo", overrides=sets, progress=False, video_seconds=0.5, episodes=1,

@@ -265,3 +265,18 @@ def write_comparison(run_dirs: list[str | Path], out: str | Path) -> dict:
     png = plot_learning_curves(runs, out / "learning_curves.png")
     return {"table_md": str(md), "table_csv": str(csv_path), "learning_curves": str(png), "rows": rows,
             "incomplete": [str(r.path) for r in runs if not r.complete]}
+
+
+def compare_grid(tasks: list[str], methods: list[str], seeds: list[int], out: str | Path, **options) -> dict:
+    """``mshuman compare``: run the grid (:func:`mshuman.training.compare.run_grid`, ``options`` go there), then
+    write the table and the learning curves of the runs that finished into ``out``.
+
+    Returns :func:`write_comparison`'s paths and rows (``rows`` empty when no run finished) with the grid's
+    ``runs`` and ``failed``.
+    """
+    from mshuman.training.compare import run_grid
+
+    grid = run_grid(tasks, methods, seeds, out, **options)
+    result = write_comparison(grid["run_dirs"], out) if grid["run_dirs"] else {"rows": []}
+    result.update(runs=grid["runs"], failed=grid["failed"])
+    return result

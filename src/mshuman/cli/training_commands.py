@@ -164,12 +164,10 @@ def cmd_pack(args) -> int:
 
 
 def cmd_compare(args) -> int:
+    from mshuman.analysis.comparison import compare_grid, write_comparison
     from mshuman.errors import MshumanError
-    from mshuman.training.compare import run_grid
 
     if args.runs:
-        from mshuman.analysis.comparison import write_comparison
-
         result = write_comparison(args.runs, args.out)
         if args.json:
             print_json(result)
@@ -189,7 +187,7 @@ def cmd_compare(args) -> int:
             raise MshumanError(f"--runtime-env is not JSON ({exc}); give e.g. '{{\"env_vars\": {{\"K\": \"V\"}}}}'")
         if not isinstance(runtime_env, dict):
             raise MshumanError("--runtime-env must be a JSON object (Ray's runtime_env dict)")
-    result = run_grid([t.strip() for t in args.tasks.split(",") if t.strip()],
+    result = compare_grid([t.strip() for t in args.tasks.split(",") if t.strip()],
                       [m.strip() for m in args.methods.split(",") if m.strip()], list(range(args.seeds)), args.out,
                       preset_name=args.preset, overrides=sets, model_options=model_options, jobs=args.jobs,
                       force=args.force, backend=args.backend, address=args.address, num_cpus=args.num_cpus,
@@ -207,7 +205,7 @@ def cmd_compare(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    from mshuman.training.demo import print_summary, run_demo
+    from mshuman.analysis.demo import print_summary, run_demo
 
     summary = run_demo(args.out, model=args.model, model_dir=args.model_dir, model_file=args.model_file,
                        overrides=args.set, progress=not args.no_progress)

@@ -4,8 +4,8 @@
 * :mod:`~mshuman.training.methods` — ``tsht``, ``e2e``, ``sar``, ``sar-ours`` as stage lists;
 * :mod:`~mshuman.training.runner` — :func:`train`, :func:`resume` (run directories, checkpoints);
 * :mod:`~mshuman.training.rollouts` — :func:`load_policy`, :func:`rollout`, evaluation;
-* :mod:`~mshuman.training.compare` — the method × task grid in parallel processes or as Ray tasks;
-* :mod:`~mshuman.training.demo` — ``mshuman demo``.
+* :mod:`~mshuman.training.compare` — the method × task grid in parallel processes or as Ray tasks (its table
+  and curves: :mod:`mshuman.analysis.comparison`; ``mshuman demo``: :mod:`mshuman.analysis.demo`).
 """
 
 from mshuman.training.config import PRESETS, TASKS, TrainConfig, apply_overrides, preset

@@ -1,6 +1,6 @@
-"""The comparison experiment: every (task, method, seed) run of a grid, in parallel processes or as tasks on a
-Ray cluster (``backend="ray"``), then the paper-style table and learning curves
-(:mod:`mshuman.analysis.comparison`).
+"""The comparison experiment's runs: every (task, method, seed) run of a grid, in parallel processes or as tasks
+on a Ray cluster (``backend="ray"``). The paper-style table and learning curves over those runs are
+:mod:`mshuman.analysis.comparison`'s (``compare_grid`` runs this grid, then writes them).
 
 Layout of ``OUT``::
 
@@ -100,7 +100,7 @@ def run_grid(tasks: list[str], methods: list[str], seeds: list[int], out: str | 
              force: bool = False, progress: bool = True, backend: str = "process", address: str | None = None,
              num_cpus: float | None = None, num_gpus: float | None = None,
              runtime_env: dict | None = None) -> dict:
-    """Run the grid, then write the comparison.
+    """Run (or resume) every run of the grid into ``out/runs``.
 
     ``backend="process"``: ``jobs`` processes at a time on this machine (default one per CPU core).
     ``backend="ray"``: one Ray task per run with the request of :func:`run_resources` (``num_cpus``,
@@ -109,11 +109,10 @@ def run_grid(tasks: list[str], methods: list[str], seeds: list[int], out: str | 
     without one, on a new local Ray instance with room for ``jobs`` runs at a time. A Ray connection already
     made by the caller (``ray.init``) is used as it is and left open.
 
-    Returns the paths of the table and plot, the table rows and each run's status.
+    Returns each run's status (``runs``), the failed runs' names (``failed``) and the directories of the runs
+    that finished (``run_dirs``, the grid's order).
     """
     from tqdm import tqdm
-
-    from mshuman.analysis.comparison import write_comparison
 
     if backend not in BACKENDS:
         raise MshumanError(f"unknown backend {backend!r}; choose from {', '.join(BACKENDS)}")
@@ -178,12 +177,9 @@ def run_grid(tasks: list[str], methods: list[str], seeds: list[int], out: str | 
             bar.close()
             if own:
                 ray.shutdown()
-    done = [runs_dir / n for n in configs if (runs_dir / n / "metrics.json").is_file()]
-    result = write_comparison(done, out) if done else {"rows": []}
-    result["runs"] = status
-    result["failed"] = sorted(n for n, s in status.items() if s.get("status") == "failed")
     write_json_atomic(out / "grid.json", grid)
-    return result
+    return {"runs": status, "failed": sorted(n for n, s in status.items() if s.get("status") == "failed"),
+            "run_dirs": [str(runs_dir / n) for n in configs if (runs_dir / n / "metrics.json").is_file()]}
 
 
 def _process_results(todo: list, jobs: int) -> Iterator[tuple[str, dict]]:
