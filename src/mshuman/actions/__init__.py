@@ -50,12 +50,9 @@ def make_representation(env, kind: str, *, latent: LatentModel | None = None, ph
     ``mapping`` (``affine`` | ``sigmoid``) maps per-muscle and per-cluster actions to excitations."""
     from mshuman.errors import MshumanError
 
-    if kind == "muscles":
-        return MuscleActions(env, mapping=mapping)
-    if kind == "synergy":
-        return SynergyActions(env, weights=weights, mapping=mapping)
-    if kind in ("latent", "sar"):
-        if latent is None:
-            raise MshumanError(f"the {kind} representation needs a fitted latent model (fit_latent)")
-        return LatentActions(env, latent) if kind == "latent" else SarActions(env, latent, phi=phi, mapping=mapping)
-    raise MshumanError(f"unknown action representation {kind!r}; choose one of {', '.join(REPRESENTATIONS)}")
+    if kind not in REPRESENTATIONS:
+        raise MshumanError(f"unknown action representation {kind!r}; choose one of {', '.join(REPRESENTATIONS)}")
+    cls = REPRESENTATIONS[kind]
+    if cls.needs_latent and latent is None:
+        raise MshumanError(f"the {kind} representation needs a fitted latent model (fit_latent)")
+    return cls.create(env, latent=latent, phi=phi, weights=weights, mapping=mapping)

@@ -79,6 +79,14 @@ class ActionRepresentation(gym.ActionWrapper):
     """
 
     kind: ClassVar[str] = ""
+    needs_latent: ClassVar[bool] = False  # built around a fitted latent model (``latent`` of :meth:`create`)
+
+    @classmethod
+    def create(cls, env: gym.Env, *, latent=None, phi: float | None = None, weights: dict | None = None,
+               mapping: str = "affine") -> ActionRepresentation:
+        """The representation around ``env`` from the options every kind is offered (each takes its own);
+        :func:`mshuman.actions.make_representation` calls it."""
+        return cls(env, mapping=mapping)
 
     def __init__(self, env: gym.Env, dim: int, mapping: str | None = "affine"):
         if mapping is not None and mapping not in EXCITATION_MAPPINGS:

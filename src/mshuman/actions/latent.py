@@ -329,6 +329,11 @@ class LatentActions(ActionRepresentation):
     """The policy acts on the d latent codes in [-1, 1]; the decoder gives the excitations (clipped)."""
 
     kind = "latent"
+    needs_latent = True
+
+    @classmethod
+    def create(cls, env: gym.Env, *, latent: LatentModel, **_) -> LatentActions:
+        return cls(env, latent)
 
     def __init__(self, env: gym.Env, latent: LatentModel):
         n = env.action_space.shape[0]

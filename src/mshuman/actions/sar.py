@@ -33,6 +33,12 @@ class SarActions(ActionRepresentation):
     """Latent + per-muscle actions blended with factor ``phi`` (see module docstring)."""
 
     kind = "sar"
+    needs_latent = True
+
+    @classmethod
+    def create(cls, env: gym.Env, *, latent: LatentModel, phi: float | None = None, mapping: str = "affine",
+               **_) -> SarActions:
+        return cls(env, latent, phi=SAR_PHI if phi is None else phi, mapping=mapping)
 
     def __init__(self, env: gym.Env, latent: LatentModel, phi: float = SAR_PHI, mapping: str = "affine"):
         n = env.action_space.shape[0]

@@ -41,6 +41,10 @@ class SynergyActions(ActionRepresentation):
 
     kind = "synergy"
 
+    @classmethod
+    def create(cls, env: gym.Env, *, weights: dict | None = None, mapping: str = "affine", **_) -> SynergyActions:
+        return cls(env, weights=weights, mapping=mapping)
+
     def __init__(self, env: gym.Env, weights: dict[str, float] | None = None,
                  clusters: dict[str, list[str]] | None = None, mapping: str = "affine"):
         names = list(env.unwrapped.muscle_names)

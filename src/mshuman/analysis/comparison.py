@@ -23,14 +23,19 @@ from pathlib import Path
 
 import numpy as np
 
+from mshuman.envs import TASKS
 from mshuman.errors import MshumanError
 from mshuman.io import atomic_path, write_text_atomic
+from mshuman.training.methods import METHODS
+from mshuman.training.rollouts import BASELINES
 
-METHOD_ORDER = ("tsht", "e2e", "sar", "sar-ours")
-METHOD_TITLES = {"tsht": "Ours (TSHT)", "e2e": "E2E", "sar": "SAR", "sar-ours": "SAR-Ours"}
-BASELINE_ORDER = ("passive", "random")
-BASELINE_TITLES = {"passive": "Passive (u = 0)", "random": "Random u"}
+BASELINE_ORDER = tuple(BASELINES)
+BASELINE_TITLES = {"passive": "Passive (u = 0)", "random": "Random u"}  # how the table and the curves name them
 BASELINE_STYLES = {"passive": "--", "random": ":"}
+
+
+def _method_title(method: str) -> str:
+    return METHODS[method].title if method in METHODS else method
 
 
 def draw_baselines(ax, values: dict[str, float]) -> None:
@@ -38,8 +43,6 @@ def draw_baselines(ax, values: dict[str, float]) -> None:
     for name, value in values.items():
         ax.axhline(value, color="0.25", linestyle=BASELINE_STYLES[name], linewidth=1.2,
                    label=f"{BASELINE_TITLES[name]}: {value:.1f}")
-TASK_ORDER = ("walk", "exo", "prosthetic")
-TASK_TITLES = {"walk": "Walking forward", "exo": "Human-Exo interaction", "prosthetic": "Prosthetic walking"}
 CSV_FIELDS = ("task", "method", "n_seeds", "max_return_mean", "max_return_std", "final_return_mean",
               "env_steps", "model", "values")
 
@@ -101,8 +104,8 @@ def _ordered(values, order):
 def comparison_rows(runs: list[RunSummary]) -> list[dict]:
     """One row per (task, method): statistics of the runs' maximum evaluation returns over seeds."""
     rows = []
-    tasks = _ordered({r.task for r in runs}, TASK_ORDER)
-    methods = _ordered({r.method for r in runs}, METHOD_ORDER)
+    tasks = _ordered({r.task for r in runs}, tuple(TASKS))
+    methods = _ordered({r.method for r in runs}, tuple(METHODS))
     for task in tasks:
         for method in methods:
             group = [r for r in runs if r.task == task and r.method == method and r.max_eval_return is not None]
@@ -135,11 +138,11 @@ def comparison_rows(runs: list[RunSummary]) -> list[dict]:
 
 def markdown_table(rows: list[dict]) -> str:
     """Table I layout: a row per task, a column per method, cells ``mean ± std`` (best per task in bold)."""
-    tasks = _ordered({r["task"] for r in rows}, TASK_ORDER)
+    tasks = _ordered({r["task"] for r in rows}, tuple(TASKS))
     baselines = [b for b in BASELINE_ORDER if any(r["method"] == b for r in rows)]
-    methods = _ordered({r["method"] for r in rows} - set(BASELINE_ORDER), METHOD_ORDER)
+    methods = _ordered({r["method"] for r in rows} - set(BASELINE_ORDER), tuple(METHODS))
     cell = {(r["task"], r["method"]): r for r in rows}
-    titles = [METHOD_TITLES.get(m, m) for m in methods] + [BASELINE_TITLES[b] for b in baselines]
+    titles = [_method_title(m) for m in methods] + [BASELINE_TITLES[b] for b in baselines]
     lines = ["| task | " + " | ".join(titles) + " |", "|---|" + "---|" * len(titles)]
     for task in tasks:
         present = [cell[(task, m)]["max_return_mean"] for m in methods if (task, m) in cell]
@@ -154,7 +157,7 @@ def markdown_table(rows: list[dict]) -> str:
             if r["max_return_mean"] == best and len(present) > 1:
                 cells[-1] = f"**{cells[-1]}**"
         cells += [_mean_sd(cell[(task, b)]) if (task, b) in cell else "—" for b in baselines]
-        lines.append(f"| {TASK_TITLES.get(task, task)} | " + " | ".join(cells) + " |")
+        lines.append(f"| {TASKS[task].title if task in TASKS else task} | " + " | ".join(cells) + " |")
     trained = [r for r in rows if r["method"] not in BASELINE_ORDER]
     seeds = sorted({r["n_seeds"] for r in trained})
     steps = sorted({r["env_steps"] for r in trained})
@@ -214,8 +217,8 @@ def plot_learning_curves(runs: list[RunSummary], path: str | Path, dpi: int = 12
 
     from mshuman.analysis.style import BAND_ALPHA, method_color
 
-    tasks = _ordered({r.task for r in runs}, TASK_ORDER)
-    methods = _ordered({r.method for r in runs}, METHOD_ORDER)
+    tasks = _ordered({r.task for r in runs}, tuple(TASKS))
+    methods = _ordered({r.method for r in runs}, tuple(METHODS))
     if not tasks:
         raise MshumanError("no runs to plot")
     fig, axes = plt.subplots(1, len(tasks), figsize=(4.6 * len(tasks), 3.6), squeeze=False)
@@ -226,7 +229,7 @@ def plot_learning_curves(runs: list[RunSummary], path: str | Path, dpi: int = 12
             if not len(steps):
                 continue
             color = method_color(method)
-            ax.plot(steps, mean, color=color, label=f"{METHOD_TITLES.get(method, method)} (n={len(group)})",
+            ax.plot(steps, mean, color=color, label=f"{_method_title(method)} (n={len(group)})",
                     marker="o" if len(steps) < 12 else None, markersize=3)
             if np.any(std > 0):
                 ax.fill_between(steps, mean - std, mean + std, color=color, alpha=BAND_ALPHA, linewidth=0)
@@ -239,7 +242,7 @@ def plot_learning_curves(runs: list[RunSummary], path: str | Path, dpi: int = 12
         boundaries = {r.second_stage_at for r in runs if r.task == task and r.second_stage_at}
         for b in sorted(boundaries):  # where two-stage methods switch representation (M)
             ax.axvline(b, color="0.6", linestyle=":", linewidth=1.0)
-        ax.set_title(TASK_TITLES.get(task, task))
+        ax.set_title(TASKS[task].title if task in TASKS else task)
         ax.set_xlabel("environment steps")
         ax.grid(alpha=0.3)
         ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 3))

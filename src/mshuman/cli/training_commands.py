@@ -5,20 +5,24 @@ from __future__ import annotations
 import json
 import sys
 
+from mshuman.actions.latent import LATENT_KINDS
 from mshuman.cli import add_model_options, print_json
+from mshuman.envs import TASKS
+from mshuman.training.config import PRESETS
+from mshuman.training.methods import METHODS
 
 
 def register(sub) -> None:
     p = sub.add_parser("train", help="train a policy with TSHT or a baseline (SAC, stable-baselines3)",
                        description="Train a method on a task into a run directory; --resume RUN continues a run.")
-    p.add_argument("--task", default="walk", choices=["walk", "exo", "prosthetic"])
-    p.add_argument("--method", default="tsht", choices=["tsht", "e2e", "sar", "sar-ours"])
-    p.add_argument("--preset", default="paper", choices=["paper", "quick"],
+    p.add_argument("--task", default="walk", choices=list(TASKS))
+    p.add_argument("--method", default="tsht", choices=list(METHODS))
+    p.add_argument("--preset", default="paper", choices=list(PRESETS),
                    help="paper: the paper's settings (M = 15M, N = 20M on walk); quick: minutes on a laptop CPU")
     p.add_argument("--collect-steps", type=int, default=None, metavar="M", help="first-stage env steps")
     p.add_argument("--train-steps", type=int, default=None, metavar="N", help="second-stage env steps")
     p.add_argument("--latent-dim", type=int, default=None, metavar="D", help="latent dimension d (paper: 50)")
-    p.add_argument("--latent", default=None, choices=["pca-ica", "autoencoder"], help="tsht's encoder-decoder")
+    p.add_argument("--latent", default=None, choices=list(LATENT_KINDS), help="tsht's encoder-decoder")
     add_model_options(p, variant=False)
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--n-envs", type=int, default=None, metavar="K", help="parallel environments")
@@ -55,9 +59,9 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_pack)
 
     p = sub.add_parser("compare", help="run the task x method grid and write the paper-style table and curves")
-    p.add_argument("--tasks", default="walk,exo,prosthetic")
-    p.add_argument("--methods", default="tsht,e2e,sar,sar-ours")
-    p.add_argument("--preset", default="quick", choices=["paper", "quick"])
+    p.add_argument("--tasks", default=",".join(TASKS))
+    p.add_argument("--methods", default=",".join(METHODS))
+    p.add_argument("--preset", default="quick", choices=list(PRESETS))
     p.add_argument("--seeds", type=int, default=1, metavar="K", help="seeds 0 .. K-1 per task and method")
     p.add_argument("--collect-steps", type=int, default=None, metavar="M")
     p.add_argument("--train-steps", type=int, default=None, metavar="N")

@@ -14,11 +14,31 @@ This module stays light (string entry points): importing mshuman does not import
 
 from __future__ import annotations
 
-ENV_IDS = {
-    "mshuman/Walk-v0": "mshuman.envs.walk:WalkEnv",
-    "mshuman/ExoWalk-v0": "mshuman.envs.exo_walk:ExoWalkEnv",
-    "mshuman/ProstheticWalk-v0": "mshuman.envs.prosthetic_walk:ProstheticWalkEnv",
-}
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Task:
+    """One of the paper's tasks: everything else (training presets, the CLI's choices, the comparison's
+    rows) reads it from :data:`TASKS`."""
+
+    key: str  # the short name of the CLI and of run names (``--task walk``)
+    gym_id: str
+    entry_point: str
+    title: str  # its row in the paper's Table I
+    paper_steps: tuple[int, int]  # (M, N): collection and training stage env steps (Sec. IV-B)
+    paper_net: tuple[int, int]  # SAC policy and Q-function hidden widths (Sec. IV-B)
+
+
+TASKS: dict[str, Task] = {t.key: t for t in (
+    Task("walk", "mshuman/Walk-v0", "mshuman.envs.walk:WalkEnv", "Walking forward",
+         (15_000_000, 20_000_000), (512, 300)),
+    Task("exo", "mshuman/ExoWalk-v0", "mshuman.envs.exo_walk:ExoWalkEnv", "Human-Exo interaction",
+         (15_000_000, 15_000_000), (512, 300)),
+    Task("prosthetic", "mshuman/ProstheticWalk-v0", "mshuman.envs.prosthetic_walk:ProstheticWalkEnv",
+         "Prosthetic walking", (15_000_000, 15_000_000), (400, 300)),
+)}
+ENV_IDS = {t.gym_id: t.entry_point for t in TASKS.values()}
 
 
 def register_envs() -> None:
@@ -32,4 +52,4 @@ def register_envs() -> None:
             register(id=env_id, entry_point=entry_point, disable_env_checker=True)
 
 
-__all__ = ["ENV_IDS", "register_envs"]
+__all__ = ["ENV_IDS", "TASKS", "Task", "register_envs"]

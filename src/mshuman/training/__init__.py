@@ -8,17 +8,20 @@
   and curves: :mod:`mshuman.analysis.comparison`; ``mshuman demo``: :mod:`mshuman.analysis.demo`).
 """
 
-from mshuman.training.config import PRESETS, TASKS, TrainConfig, apply_overrides, preset
-from mshuman.training.methods import METHODS
-from mshuman.training.rollouts import (
-    ROLLOUT_KEYS,
-    evaluate_episodes,
-    load_policy,
-    rollout,
-)
-from mshuman.training.runner import resume, train
+from importlib import import_module
 
-__all__ = [
-    "METHODS", "PRESETS", "ROLLOUT_KEYS", "TASKS", "TrainConfig", "apply_overrides", "evaluate_episodes",
-    "load_policy", "preset", "resume", "rollout", "train",
-]
+# Public names -> their module. Imported on first use (PEP 562), so that reading a preset or the method
+# table (the CLI's choices) does not import torch and stable-baselines3.
+_EXPORTS = {
+    "PRESETS": "config", "TrainConfig": "config", "apply_overrides": "config", "preset": "config",
+    "METHODS": "methods",
+    "ROLLOUT_KEYS": "rollouts", "evaluate_episodes": "rollouts", "load_policy": "rollouts", "rollout": "rollouts",
+    "resume": "runner", "train": "runner",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(import_module(f"mshuman.training.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module 'mshuman.training' has no attribute {name!r}")

@@ -36,10 +36,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mshuman.envs import TASKS
 from mshuman.errors import MshumanError
 
-TASKS = {"walk": "mshuman/Walk-v0", "exo": "mshuman/ExoWalk-v0", "prosthetic": "mshuman/ProstheticWalk-v0"}
-TASK_TITLES = {"walk": "Walking forward", "exo": "Human-Exo interaction", "prosthetic": "Prosthetic walking"}
 PRESETS = ("paper", "quick")
 LR_SCHEDULES = ("constant", "linear")
 
@@ -138,7 +137,7 @@ class TrainConfig:
     # ---- derived --------------------------------------------------------------------------------------
     @property
     def gym_id(self) -> str:
-        return self.env_id or TASKS[self.task]
+        return self.env_id or TASKS[self.task].gym_id
 
     @property
     def total_steps(self) -> int:
@@ -260,11 +259,6 @@ def _from_dict(cls, d: dict, source: str):
 
 
 # ---- presets -----------------------------------------------------------------------------------------
-PAPER_BUDGETS = {"walk": (15_000_000, 20_000_000), "exo": (15_000_000, 15_000_000),
-                 "prosthetic": (15_000_000, 15_000_000)}
-PAPER_NET = {"walk": [512, 300], "exo": [512, 300], "prosthetic": [400, 300]}
-
-
 # The learning recipe shared by both presets (module docstring; docs/training.md gives each choice's source).
 RECIPE_TRACKING_RMS = 0.15  # rad: early termination (the task's default, 0.5 rad, lets a fall run on)
 RECIPE = {"action_mapping": "sigmoid", "normalize_obs": True, "normalize_clip": 10.0,
@@ -280,8 +274,8 @@ def preset(name: str, task: str = "walk", method: str = "tsht") -> TrainConfig:
         raise MshumanError(f"unknown task {task!r}; choose one of {', '.join(TASKS)}")
     recipe = json.loads(json.dumps(RECIPE))  # a fresh copy of the nested tables
     if name == "paper":
-        m, n = PAPER_BUDGETS[task]
-        net = PAPER_NET[task]
+        m, n = TASKS[task].paper_steps
+        net = TASKS[task].paper_net
         return TrainConfig(task=task, method=method, preset=name, collect_steps=m, train_steps=n,
                            n_envs=64, vec_env="subproc",
                            sac=SacConfig(net_arch_pi=list(net), net_arch_qf=list(net), learning_rate=5e-4,

@@ -37,6 +37,7 @@ class Method:
     stages: tuple[Stage, ...]
     latent_kind: str | None
     summary: str
+    title: str  # its column in the paper's Table I
 
     @property
     def two_stage(self) -> bool:
@@ -45,15 +46,15 @@ class Method:
 
 METHODS: dict[str, Method] = {
     "tsht": Method("tsht", (Stage("collect", "synergy", "collect"), Stage("train", "latent", "train")), None,
-                   "collection stage on muscle synergies, then SAC in the fitted latent space (the paper's method)"),
+                   "collection stage on muscle synergies, then SAC in the fitted latent space (the paper's method)",
+                   "Ours (TSHT)"),
     "e2e": Method("e2e", (Stage("train", "muscles", "total"),), None,
-                  "SAC on all muscle excitations for M + N steps"),
+                  "SAC on all muscle excitations for M + N steps", "E2E"),
     "sar": Method("sar", (Stage("collect", "muscles", "collect"), Stage("train", "sar", "train")), "pca-ica",
-                  "SAC on muscles, PCA-ICA of its rollouts, then SAC with SAR's blended action"),
+                  "SAC on muscles, PCA-ICA of its rollouts, then SAC with SAR's blended action", "SAR"),
     "sar-ours": Method("sar-ours", (Stage("collect", "synergy", "collect"), Stage("train", "sar", "train")), "pca-ica",
-                       "as sar, with the first stage on muscle synergies"),
+                       "as sar, with the first stage on muscle synergies", "SAR-Ours"),
 }
-METHOD_TITLES = {"tsht": "Ours (TSHT)", "e2e": "E2E", "sar": "SAR", "sar-ours": "SAR-Ours"}
 
 
 def stage_budget(stage: Stage, collect_steps: int, train_steps: int) -> int:
