@@ -19,7 +19,8 @@ import numpy as np
 from mshuman.analysis.plots import SIDE_NAMES, plot_activations, plot_joint_angles, plot_joint_angles_over_time
 from mshuman.analysis.rollout import Rollout
 from mshuman.analysis.summary import AnalysisResult, assist_note, episode_table
-from mshuman.analysis.video import VideoConfig, filmstrip, write_video
+from mshuman.analysis.config import VideoConfig
+from mshuman.analysis.video import filmstrip, write_video
 
 REPORT_FILES = {
     "report": "report.md",

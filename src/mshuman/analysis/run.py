@@ -25,8 +25,8 @@ from mshuman.analysis.emg import EmgData, load_emg_csv, parse_mapping
 from mshuman.analysis.muscle_groups import resolve_target
 from mshuman.analysis.report import write_partial_report, write_report
 from mshuman.analysis.rollout import Layout, Rollout, kinematic_rollout
-from mshuman.analysis.summary import AnalysisConfig, EmgTarget, NoGaitCycleError, summarise
-from mshuman.analysis.video import VideoConfig
+from mshuman.analysis.config import AnalysisConfig, VideoConfig
+from mshuman.analysis.summary import EmgTarget, NoGaitCycleError, summarise
 from mshuman.errors import MshumanError
 from mshuman.models.profile import Profile
 

@@ -37,45 +37,13 @@ from mshuman.analysis.gait import (
 )
 from mshuman.analysis.muscle_groups import MUSCLE_GROUPS
 from mshuman.analysis.rollout import Layout, Rollout
+from mshuman.analysis.config import AnalysisConfig
 from mshuman.errors import MshumanError
 from mshuman.models.profile import SAGITTAL_JOINTS
 
 
 class NoGaitCycleError(MshumanError):
     """No rollout holds a complete gait cycle (the policy falls, or no heel strike is detected)."""
-
-
-@dataclass
-class AnalysisConfig:
-    """Settings of the analysis (all optional).
-
-    Attributes:
-        n_points: samples per normalised gait cycle (0-100 %, both ends).
-        cut_side: foot whose heel strikes cut the cycles ("r" or "l").
-        group_side: leg whose muscle groups are plotted and compared with EMG.
-        contact_force_n: a foot is in stance while the floor pushes on it with more than this normal force (N;
-            gait labs threshold force-plate signals the same way, typically at 10-50 N), for rollouts that
-            recorded foot forces; otherwise any contact counts. 0: any contact.
-        min_stance_s, min_swing_s: contact and swing phases shorter than this (s) are flicker.
-        max_cycle_deviation: cycles whose duration differs from the reference's cycle by more (fraction) are
-            dropped (from the median of the rollouts' own cycles when the reference has no cycle).
-        onoff_threshold: "on" at or above this fraction of the peak (EMG timing agreement).
-        dtw_window: Sakoe-Chiba band half-width for DTW, % of the cycle (None: unconstrained).
-        emg_side: leg whose muscles EMG columns map to when a target names no side.
-        reference_curve: "tracked" or "own" (see the module docstring).
-    """
-
-    n_points: int = 101
-    cut_side: str = "r"
-    group_side: str = "r"
-    contact_force_n: float = 20.0
-    min_stance_s: float = 0.05
-    min_swing_s: float = 0.05
-    max_cycle_deviation: float = 0.5
-    onoff_threshold: float = 0.3
-    dtw_window: float | None = None
-    emg_side: str = "r"
-    reference_curve: str = "tracked"
 
 
 class _CycleStats:

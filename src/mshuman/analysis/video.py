@@ -13,48 +13,17 @@ slower with MuJoCo's default tessellation and multisampling).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
+from mshuman.analysis.config import VIEWS, VideoConfig
 from mshuman.analysis.rollout import Rollout
 from mshuman.errors import MshumanError
 
 
-@dataclass
-class VideoConfig:
-    """Rendering settings.
-
-    Attributes:
-        width, height: video frame size, pixels.
-        fps: video frame rate, frames/s.
-        max_seconds: at most this much of the rollout is filmed (s; None: all of it).
-        distance: camera distance from the pelvis, m. elevation: degrees (negative looks down).
-        view: "right" or "left" side view, or "front".
-        tendons: draw the muscle paths (coloured by activation).
-        ghost_rgba: colour and opacity of the reference ghost.
-        strip_poses: poses in the filmstrip; strip_width/strip_height: size of each pose, pixels.
-        slices: tessellation of capsules and cylinders (MuJoCo ``vis.quality.numslices``; speed).
-    """
-
-    width: int = 640
-    height: int = 480
-    fps: float = 25.0
-    max_seconds: float | None = 6.0
-    distance: float = 3.0
-    elevation: float = -8.0
-    view: str = "right"
-    tendons: bool = True
-    ghost_rgba: tuple[float, float, float, float] = (0.35, 0.6, 1.0, 0.35)
-    strip_poses: int = 8
-    strip_width: int = 240
-    strip_height: int = 400
-    slices: int = 8
-
-
-_VIEW_OFFSET = {"right": 90.0, "left": -90.0, "front": 180.0}
+_VIEW_OFFSET = dict(zip(VIEWS, (90.0, -90.0, 180.0)))  # camera azimuth from the walking direction, deg
 
 
 class GhostRenderer:

@@ -6,7 +6,11 @@ import json
 import shlex
 import sys
 
+from mshuman.analysis.config import VIEWS
+from mshuman.analysis.config import AnalysisConfig as A
+from mshuman.analysis.config import VideoConfig as V
 from mshuman.cli import add_model_options, load_from_args
+from mshuman.models.profile import SIDES
 
 
 def register(sub) -> None:
@@ -31,28 +35,31 @@ def register(sub) -> None:
     p.add_argument("--env", action="append", default=None, metavar="KEY=VALUE",
                    help="change a task setting of the run for the evaluation, dotted for nested ones; repeatable "
                    "(assist.strength=0: an assisted policy without its harness; max_cycles=3)")
-    p.add_argument("--contact-force", type=float, default=20.0, metavar="N",
-                   help="stance while the floor pushes on the foot with more than N newtons (default 20, as force "
-                   "plates are thresholded; 0: any contact)")
+    p.add_argument("--contact-force", type=float, default=A.contact_force_n, metavar="N",
+                   help="stance while the floor pushes on the foot with more than N newtons (default "
+                   f"{A.contact_force_n:g}, as force plates are thresholded; 0: any contact)")
     g = p.add_argument_group("EMG")
     g.add_argument("--emg", default=None, metavar="FILE.csv", help="EMG envelopes: first column gait percent "
                    "or time, one column per muscle group (see docs/analysis.md)")
     g.add_argument("--emg-map", action="append", default=None, metavar="COL=TARGET",
                    help="map an EMG column to a muscle group (tibialis_anterior, TA, soleus_l ...) or to "
                    "muscles joined by '+'; repeatable or comma-separated; overrides the file's '# map:' line")
-    g.add_argument("--onoff-threshold", type=float, default=0.3, help="'on' at or above this fraction of "
-                   "the peak (default 0.3)")
-    g.add_argument("--dtw-window", type=float, default=None, metavar="PERCENT",
+    g.add_argument("--onoff-threshold", type=float, default=A.onoff_threshold, help="'on' at or above this "
+                   f"fraction of the peak (default {A.onoff_threshold:g})")
+    g.add_argument("--dtw-window", type=float, default=A.dtw_window, metavar="PERCENT",
                    help="Sakoe-Chiba band of the DTW distance, %% of the cycle (default unconstrained)")
-    g.add_argument("--side", choices=["r", "l"], default="r", help="leg of the muscle groups and EMG (default r)")
+    g.add_argument("--side", choices=list(SIDES), default=A.group_side,
+                   help=f"leg of the muscle groups and EMG (default {A.group_side})")
     v = p.add_argument_group("video")
     v.add_argument("--no-video", action="store_true", help="skip the video and the filmstrip")
-    v.add_argument("--video-seconds", type=float, default=6.0, help="length of the video, s (default 6)")
-    v.add_argument("--fps", type=float, default=25.0, help="video frame rate (default 25)")
-    v.add_argument("--width", type=int, default=640)
-    v.add_argument("--height", type=int, default=480)
-    v.add_argument("--view", choices=["right", "left", "front"], default="right", help="camera side")
-    v.add_argument("--strip-poses", type=int, default=8, help="poses in the filmstrip (default 8)")
+    v.add_argument("--video-seconds", type=float, default=V.max_seconds,
+                   help=f"length of the video, s (default {V.max_seconds:g})")
+    v.add_argument("--fps", type=float, default=V.fps, help=f"video frame rate (default {V.fps:g})")
+    v.add_argument("--width", type=int, default=V.width)
+    v.add_argument("--height", type=int, default=V.height)
+    v.add_argument("--view", choices=list(VIEWS), default=V.view, help=f"camera side (default {V.view})")
+    v.add_argument("--strip-poses", type=int, default=V.strip_poses,
+                   help=f"poses in the filmstrip (default {V.strip_poses})")
     v.add_argument("--no-tendons", action="store_true", help="do not draw the muscle paths (faster)")
     add_model_options(p)
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
@@ -61,16 +68,14 @@ def register(sub) -> None:
 
 def cmd_analyze(args) -> int:
     from mshuman.analysis.run import analyze
-    from mshuman.analysis.summary import AnalysisConfig
-    from mshuman.analysis.video import VideoConfig
 
     loaded = load_from_args(args, floor=True) if args.policy == "reference" else None
     if args.policy == "run" and any((args.model, args.model_file, args.model_dir, args.variant)):
         print("mshuman analyze: --model/--model-file/--model-dir/--variant are ignored: a run uses the model of "
               "its config", file=sys.stderr)
-    config = AnalysisConfig(group_side=args.side, emg_side=args.side, onoff_threshold=args.onoff_threshold,
+    config = A(group_side=args.side, emg_side=args.side, onoff_threshold=args.onoff_threshold,
                             dtw_window=args.dtw_window, contact_force_n=args.contact_force)
-    video = VideoConfig(width=args.width, height=args.height, fps=args.fps, max_seconds=args.video_seconds,
+    video = V(width=args.width, height=args.height, fps=args.fps, max_seconds=args.video_seconds,
                         view=args.view, strip_poses=args.strip_poses, tendons=not args.no_tendons)
     files = analyze(args.run, args.out, policy=args.policy, episodes=args.episodes, seed=args.seed, emg=args.emg,
                     emg_map=args.emg_map, loaded=loaded, seconds=args.seconds, config=config, video_config=video,
