@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from mshuman.motion import default_reference, shared_cycle
-from mshuman.motion.kinematics import JointCoupling, body_frame
+from mshuman.motion.kinematics import QposCouplings, body_frame
 from mshuman.motion.retarget import retarget
 
 ANGLES = [f"{j}_{s}" for s in "rl" for j in ("hip_flexion", "knee_angle", "ankle_angle")]
@@ -48,7 +48,7 @@ def test_ms_human_cycle_on_myofullbody(ms_human, myofullbody, walking_gait_file)
     assert abs(z_dst.mean() / f_dst.leg_length - z_src.mean() / f_src.leg_length) < 0.02
     assert dst.stride == pytest.approx(s * cycle.stride) and dst.period == pytest.approx(cycle.period)
     # joints MyoFullBody couples to the knee follow its knee angle exactly
-    coupling = JointCoupling(myofullbody.model)
+    coupling = QposCouplings(myofullbody.model)
     q = dst.qpos(t[::10])  # at the samples: exactly; between them the spline is within 1e-4 of it
     assert np.abs(coupling.apply(q.copy()) - q).max() < 1e-9
     q_between = dst.qpos(t[::10] + 0.005)

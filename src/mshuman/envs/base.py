@@ -31,6 +31,7 @@ from mshuman.errors import MshumanError
 from mshuman.models.loading import LoadedModel, compile_spec, load_model
 from mshuman.models.muscle import MuscleParams
 from mshuman.models.profile import Profile, muscle_ids, sagittal_joint_names
+from mshuman.models.tree import arm_bodies, joint_couplings
 
 _FREE, _BALL = int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL)
 _SLIDE, _HINGE = int(mujoco.mjtJoint.mjJNT_SLIDE), int(mujoco.mjtJoint.mjJNT_HINGE)
@@ -69,8 +70,7 @@ def lock_joints(loaded: LoadedModel, joints: list[str]) -> LoadedModel:
 
 def dependent_joints(model: mujoco.MjModel) -> set[int]:
     """Joints fixed or driven by an active joint equality (coupled knee translations, locked torso ...)."""
-    return {int(model.eq_obj1id[e]) for e in range(model.neq)
-            if model.eq_type[e] == mujoco.mjtEq.mjEQ_JOINT and model.eq_active0[e]}
+    return {c.dependent for c in joint_couplings(model)}
 
 
 def muscle_dofs(model: mujoco.MjModel, muscles: np.ndarray, poses: list[np.ndarray]) -> np.ndarray:
@@ -85,41 +85,6 @@ def muscle_dofs(model: mujoco.MjModel, muscles: np.ndarray, poses: list[np.ndarr
                                 data.moment_colind)
         moved |= np.any(np.abs(dense[muscles]) > 1e-7, axis=0)
     return moved
-
-
-def subtree(model: mujoco.MjModel, root: int) -> set[int]:
-    """Bodies in the kinematic subtree of body ``root`` (itself included)."""
-    out = {root}
-    for b in range(root + 1, model.nbody):  # MuJoCo orders bodies so that parents come first
-        if int(model.body_parentid[b]) in out:
-            out.add(b)
-    return out
-
-
-def _ancestors(model: mujoco.MjModel, body: int) -> list[int]:
-    """``body`` and its ancestors up to (without) the world, nearest first."""
-    out = []
-    while body > 0:
-        out.append(body)
-        body = int(model.body_parentid[body])
-    return out
-
-
-def arm_bodies(model: mujoco.MjModel, profile: Profile) -> set[int]:
-    """Bodies of both upper limbs, shoulder girdle to hand: for each hand, the subtree branching off the two
-    hands' lowest common ancestor (the thorax or cervical spine), without the bodies distal to the hand body
-    (fingers)."""
-    hands = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, profile.key_bodies.get(r, "")) for r in ("hand_r", "hand_l")]
-    if min(hands) <= 0:
-        return set()
-    chains = [_ancestors(model, h) for h in hands]
-    out: set[int] = set()
-    for hand, chain, other in ((hands[0], chains[0], chains[1]), (hands[1], chains[1], chains[0])):
-        common = next((k for k, b in enumerate(chain) if b in set(other)), None)
-        if not common:  # no common ancestor below the world, or one hand holds the other
-            continue
-        out |= subtree(model, chain[common - 1]) - (subtree(model, hand) - {hand})
-    return out
 
 
 @dataclass
@@ -208,7 +173,7 @@ def joint_sets(model: mujoco.MjModel, profile: Profile, muscles: np.ndarray, ref
     tracked_v = np.concatenate([root_dofs, [int(model.jnt_dofadr[j]) for j in tracked]]).astype(int)
     sag_names = [profile.joint_names.get(c, c) for c in sagittal_joint_names()]
     sag_names = [n for n in sag_names if jid(n) >= 0 and jid(n) in tracked]
-    arms = arm_bodies(model, profile)
+    arms = arm_bodies(model, profile.key_bodies)
     spine = {jid(n) for n in profile.free_spine_joints}
     upper = [j for j in candidates if int(model.jnt_bodyid[j]) in arms or j in spine]
     if any(provided[model.jnt_qposadr[j]] for j in upper):

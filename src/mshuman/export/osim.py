@@ -76,12 +76,12 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
-from numpy.polynomial import Polynomial
 from scipy.optimize import brentq
 from scipy.spatial.transform import Rotation
 
 from mshuman.errors import MshumanError
 from mshuman.models.muscle import MuscleParams, force_passive
+from mshuman.models.tree import JointCoupling, ancestors, equality_name, joint_couplings, other_equalities
 
 # MuJoCo world (z up) -> OpenSim ground (y up): a -90 degree turn about x.
 GROUND_FROM_MUJOCO = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
@@ -124,19 +124,6 @@ class OsimExportOptions:
 
 
 # ---- plain description of the OpenSim model ----------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class JointCoupling:
-    """MuJoCo's joint equality written in qpos: ``q_dependent = polynomial(q_independent)``."""
-
-    name: str
-    dependent: int  # MuJoCo joint id
-    independent: int | None  # None: the dependent joint is fixed at polynomial(0)
-    polynomial: Polynomial  # coefficients lowest power first (NumPy's order)
-
-    def value(self, q_independent: np.ndarray | float) -> np.ndarray:
-        return self.polynomial(np.asarray(q_independent, float))
 
 
 @dataclass
@@ -372,31 +359,16 @@ def _completed(axes: list[np.ndarray]) -> list[np.ndarray]:
     return out
 
 
-def joint_couplings(model: mujoco.MjModel) -> tuple[dict[int, JointCoupling], list[str]]:
-    """Active joint equalities (``<equality><joint polycoef=...>``) as polynomials in qpos, by dependent
-    joint; and notes on the equality constraints that are not joint couplings (left out)."""
-    couplings: dict[int, JointCoupling] = {}
-    notes: list[str] = []
-    for e in range(model.neq):
-        name = _name(model, mujoco.mjtObj.mjOBJ_EQUALITY, e, "equality")
-        if not model.eq_active0[e]:
+def _left_out_equalities(model: mujoco.MjModel) -> list[str]:
+    """Notes on the equality constraints that are not active joint couplings (not exported)."""
+    notes = []
+    for e, reason in other_equalities(model):
+        name = equality_name(model, e)
+        if reason == "inactive":
             notes.append(f"equality {name}: inactive in the model, not exported")
-            continue
-        if model.eq_type[e] != mujoco.mjtEq.mjEQ_JOINT:
-            kind = mujoco.mjtEq(model.eq_type[e]).name.removeprefix("mjEQ_").lower()
-            notes.append(f"equality {name}: {kind} constraints are not exported")
-            continue
-        j1, j2 = int(model.eq_obj1id[e]), int(model.eq_obj2id[e])
-        ref1 = model.qpos0[model.jnt_qposadr[j1]]
-        shift = Polynomial(model.eq_data[e, :5])  # in (q2 - ref2)
-        if j2 >= 0:
-            ref2 = model.qpos0[model.jnt_qposadr[j2]]
-            if ref2 != 0.0:
-                shift = shift(Polynomial([-ref2, 1.0]))
-            couplings[j1] = JointCoupling(name, j1, j2, shift + ref1)
         else:
-            couplings[j1] = JointCoupling(name, j1, None, Polynomial([shift.coef[0] + ref1]))
-    return couplings, notes
+            notes.append(f"equality {name}: {reason} constraints are not exported")
+    return notes
 
 
 def _coordinate(model: mujoco.MjModel, j: int, name: str, locked_at: float | None) -> CoordinatePlan:
@@ -470,7 +442,7 @@ def _plan_joint(model, b, body_names, joint_names, couplings, used_joint_names) 
             return joint_names[j], np.array([1.0, -ref])
         if (c is not None and model.jnt_bodyid[c.independent] == b and c.independent not in couplings):
             plan.folded.append(joint_names[j])
-            return joint_names[c.independent], (c.polynomial - ref).coef[::-1].copy()
+            return joint_names[c.independent], (c.polynomial() - ref).coef[::-1].copy()
         plan.coordinates.append(_coordinate(model, j, joint_names[j], locked_at=None))
         return joint_names[j], np.array([1.0, -ref])
 
@@ -598,9 +570,7 @@ def _arc(model, data, g: int, before: np.ndarray, tangents: np.ndarray) -> np.nd
 
 def _rigid_root(model, b: int) -> int:
     """The body that body b moves with: b itself, or its first ancestor with joints (0: the world)."""
-    while b != 0 and model.body_jntnum[b] == 0:
-        b = int(model.body_parentid[b])
-    return int(b)
+    return next((a for a in (int(b), *ancestors(model, b)) if model.body_jntnum[a] > 0), 0)
 
 
 def _inside(model, data, g: int, side: int) -> bool:
@@ -765,7 +735,8 @@ def plan_osim(model: mujoco.MjModel, spec: mujoco.MjSpec | None = None, name: st
         MshumanError: for MuJoCo structures OpenSim's joints cannot hold (see the module docstring).
     """
     options = options or OsimExportOptions()
-    couplings, left_out = joint_couplings(model)
+    couplings = {c.dependent: c for c in joint_couplings(model)}  # a later equality on a joint wins
+    left_out = _left_out_equalities(model)
     used_bodies: set[str] = {"ground"}
     body_names = {0: "ground"}
     for b in range(1, model.nbody):
@@ -797,7 +768,7 @@ def plan_osim(model: mujoco.MjModel, spec: mujoco.MjSpec | None = None, name: st
                                "which is itself folded into a joint; OpenSim cannot couple to it")
         couplers.append(CouplerPlan(name=_clean(c.name, used_constraints),
                                     dependent=coordinate_names[j], independent=coordinate_names[c.independent],
-                                    coefficients=c.polynomial.coef[::-1].copy()))
+                                    coefficients=c.polynomial().coef[::-1].copy()))
         # MuJoCo's qpos0 need not satisfy the coupling; OpenSim's default pose must
         coordinates[coordinate_names[j]].default = float(c.value(coordinates[coordinate_names[c.independent]].default))
     for cp in coordinates.values():  # OpenSim refuses a default value outside the range

@@ -23,6 +23,7 @@ import mujoco
 import numpy as np
 
 from mshuman.errors import MshumanError
+from mshuman.models.tree import joint_couplings
 
 REGIONS = ("torso", "neck", "arm_r", "arm_l", "leg_r", "leg_l")
 CLUSTERED_REGIONS = ("torso", "neck")  # the paper clusters the torso; limb muscles stay individual
@@ -353,11 +354,7 @@ def derive_profile(model: mujoco.MjModel, name: str = "model") -> Profile:
 
 def _coupled_joints(model: mujoco.MjModel) -> set[str]:
     """Joints the model already drives through a joint equality (coupled to another joint or fixed)."""
-    return {
-        mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, int(model.eq_obj1id[e]))
-        for e in range(model.neq)
-        if model.eq_type[e] == mujoco.mjtEq.mjEQ_JOINT and model.eq_active0[e]
-    }
+    return {mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, c.dependent) for c in joint_couplings(model)}
 
 
 def _is_spine_joint(j: str) -> bool:

@@ -29,6 +29,7 @@ import numpy as np
 from mshuman.errors import MshumanError
 from mshuman.models.profile import Profile
 from mshuman.models.geometry import geom_extent
+from mshuman.models.tree import ancestors, subtree
 
 REMOVED_BODIES: tuple[str, ...] = ("talus_r", "calcn_r", "toes_r")  # removed with every body under them
 PROSTHESIS_BODIES: tuple[str, ...] = ("prosthesis_socket", "prosthesis_pylon", "prosthesis_foot")
@@ -82,11 +83,7 @@ def removed_bodies(model: mujoco.MjModel) -> np.ndarray:
     roots = [r for r in roots if r >= 0]
     if not roots:
         raise MshumanError(f"prosthesis variant: the model has none of the bodies {', '.join(REMOVED_BODIES)}")
-    gone = np.zeros(model.nbody, dtype=bool)
-    gone[roots] = True
-    for b in range(1, model.nbody):  # parents precede children in MuJoCo's body order
-        gone[b] |= gone[model.body_parentid[b]]
-    return np.flatnonzero(gone)
+    return np.array(sorted(subtree(model, roots)), dtype=np.intp)
 
 
 def _tendon_touches(model: mujoco.MjModel, tendon: int, bodies: set[int], joints: set[int]) -> bool:
@@ -377,13 +374,9 @@ def _build_crutch(spec, model, standing, hand: int, fwd, right, up, sole: float,
     back = grip - fwd * 0.05  # the shaft leaves the handle behind the fist
     tip = back + right * design.crutch_lateral + fwd * design.crutch_forward
     tip = tip + up * (sole - design.tip_press + design.tip_radius - tip @ up)
-    elbow = None  # forearm direction: the first ancestor of the hand at least 15 cm away
-    b = hand
-    while b > 0:
-        if np.linalg.norm(standing.xpos[b] - grip) > 0.15:
-            elbow = standing.xpos[b]
-            break
-        b = model.body_parentid[b]
+    # forearm direction: the first of the hand and its ancestors at least 15 cm away
+    elbow = next((standing.xpos[b] for b in (hand, *ancestors(model, hand))
+                  if np.linalg.norm(standing.xpos[b] - grip) > 0.15), None)
     along = (elbow - back) / np.linalg.norm(elbow - back) if elbow is not None else up
     cuff = back + along * 0.17
     m = design.crutch_mass

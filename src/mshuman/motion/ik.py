@@ -8,7 +8,8 @@ ignored), the solver iterates
 
 where ``J = J_sites C`` is the stacked 3-row site Jacobians (``mj_jacSite``) times ``C``, the map from the
 independent coordinates to all velocities that the model's joint equality constraints imply (a coupled
-knee translation moves with ``knee_angle`` by the polynomial's derivative; :class:`JointCoupling`).
+knee translation moves with ``knee_angle`` by the polynomial's derivative;
+:class:`~mshuman.motion.kinematics.QposCouplings`).
 After each step the dependent coordinates are set exactly from their drivers and limited joints are
 clipped to their ranges (projected Gauss-Newton). Each frame starts from the previous frame's solution;
 the first frame first fits the root alone, then everything. Reported per frame: the RMS marker error
@@ -23,7 +24,7 @@ import mujoco
 import numpy as np
 
 from mshuman.errors import MshumanError
-from mshuman.motion.kinematics import JointCoupling, body_frame, lowest_foot_points
+from mshuman.motion.kinematics import QposCouplings, body_frame, lowest_foot_points
 from mshuman.motion.markers import MarkerData, MarkerSet, marker_set_for
 from mshuman.motion.reference import ModelReference, Reference
 
@@ -93,7 +94,7 @@ class MarkerIK:
         self.data = mujoco.MjData(self.model)
         self.site_ids = np.array([mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, f"marker_{n}")
                                   for n in self.marker_set.names])
-        self.coupling = JointCoupling(self.model)
+        self.coupling = QposCouplings(self.model)
         self._build_coordinates()
 
     # ---- coordinates -------------------------------------------------------------------------------

@@ -2,11 +2,12 @@
 
 Everything here works on ``qpos`` and forward kinematics only (``mj_kinematics``), never on dynamics.
 
-* :class:`JointCoupling` — the model's joint equality constraints (``<equality><joint>``): a dependent joint
-  is a polynomial of an independent one (MS-Human-700's and MyoFullBody's knee translations and rotations
-  follow ``knee_angle``), or fixed when the polynomial has no second joint. Retargeting and IK set the
-  independent joints and let this fill in the dependent ones, so every pose they produce satisfies the
-  constraints exactly.
+* :class:`QposCouplings` — the model's joint equality constraints (``<equality><joint>``, one
+  :class:`~mshuman.models.tree.JointCoupling` each) applied to qpos arrays: a dependent joint is a polynomial
+  of an independent one (MS-Human-700's and MyoFullBody's knee translations and rotations follow
+  ``knee_angle``), or fixed when the polynomial has no second joint. Retargeting and IK set the independent
+  joints and let this fill in the dependent ones, so every pose they produce satisfies the constraints
+  exactly.
 * :func:`lowest_foot_points` — height of the lowest point of each foot's collision geoms (m), the quantity
   behind foot-floor penetration and ground adaptation.
 * :class:`BodyFrame` — a model's pelvis body, its neutral (``qpos0``) orientation, its facing direction and leg
@@ -21,6 +22,7 @@ import mujoco
 import numpy as np
 
 from mshuman.errors import MshumanError
+from mshuman.models import tree
 from mshuman.models.geometry import geom_extent
 
 _HINGE, _SLIDE = int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)
@@ -41,26 +43,27 @@ def scalar_joints(model: mujoco.MjModel) -> dict[str, int]:
 
 
 # ---- joint equality constraints --------------------------------------------------------------------
-class JointCoupling:
-    """The active joint equalities of a model, applied to qpos arrays (vectorised over frames).
+class QposCouplings:
+    """All active joint equalities of a model (:func:`~mshuman.models.tree.joint_couplings`) whose dependent
+    joint is a hinge or slide, applied to qpos arrays (vectorised over frames).
 
     MuJoCo's joint equality: ``q1 - q1_0 = c0 + c1 d + c2 d^2 + c3 d^3 + c4 d^4`` with ``d = q2 - q2_0``
     (``q2`` absent: ``q1 - q1_0 = c0``). Chains (a dependent joint driving another) are applied in
-    dependency order.
+    dependency order. Per constraint, in that order: ``dep_q``/``ind_q`` the qpos addresses of ``q1``/``q2``
+    (-1: none), ``dep_v``/``ind_v`` their dof addresses, ``coef`` (n, 5) the coefficients and ``couplings``
+    the :class:`~mshuman.models.tree.JointCoupling` objects.
     """
 
     def __init__(self, model: mujoco.MjModel):
         rows = []
-        for e in range(model.neq):
-            if model.eq_type[e] != mujoco.mjtEq.mjEQ_JOINT or not model.eq_active0[e]:
-                continue
-            j1, j2 = int(model.eq_obj1id[e]), int(model.eq_obj2id[e])
+        for c in tree.joint_couplings(model):
+            j1, j2 = c.dependent, c.independent
             if int(model.jnt_type[j1]) not in (_HINGE, _SLIDE):
                 continue
             a1 = int(model.jnt_qposadr[j1])
-            a2 = int(model.jnt_qposadr[j2]) if j2 >= 0 else -1
-            rows.append((a1, a2, model.eq_data[e, :5].copy(), int(model.jnt_dofadr[j1]),
-                         int(model.jnt_dofadr[j2]) if j2 >= 0 else -1))
+            a2 = int(model.jnt_qposadr[j2]) if j2 is not None else -1
+            rows.append((a1, a2, np.array(c.coef), int(model.jnt_dofadr[j1]),
+                         int(model.jnt_dofadr[j2]) if j2 is not None else -1, c))
         dependent = {r[0] for r in rows}
         ordered, placed = [], set()
         while rows:  # independent drivers first
@@ -77,6 +80,7 @@ class JointCoupling:
         self.coef = np.array([r[2] for r in ordered]).reshape(-1, 5)
         self.dep_v = np.array([r[3] for r in ordered], dtype=int)
         self.ind_v = np.array([r[4] for r in ordered], dtype=int)
+        self.couplings: list[tree.JointCoupling] = [r[5] for r in ordered]
 
     @property
     def dependent_qpos(self) -> np.ndarray:
@@ -107,6 +111,11 @@ class JointCoupling:
             d = qpos[a2] - self.qpos0[a2]
             out[k] = c[1] + d * (2 * c[2] + d * (3 * c[3] + d * 4 * c[4]))
         return out
+
+
+# Transitional: motion/retarget.py (outside this change) still imports QposCouplings by its former name.
+# Delete this line once it imports QposCouplings; it is not models.tree.JointCoupling.
+JointCoupling = QposCouplings
 
 
 # ---- feet and the floor ----------------------------------------------------------------------------
