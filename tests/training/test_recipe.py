@@ -26,7 +26,7 @@ def test_without_k_the_sb3_fields_are_used_and_bad_k_is_named():
     with pytest.raises(MshumanError, match="env_steps_per_update = 3 must be a multiple or a divisor of n_envs = 2"):
         apply_overrides(TrainConfig(), {"n_envs": 2, "sac.env_steps_per_update": 3}).validate()
     for bad in (0, 2.5, "8", True):
-        with pytest.raises(MshumanError, match="env_steps_per_update must be a whole number"):
+        with pytest.raises(MshumanError, match=r"sac.env_steps_per_update = .*(give a whole number|out of range)"):
             apply_overrides(TrainConfig(), {"sac.env_steps_per_update": bad}).validate()
     for key, value, match in (("sac.lr_schedule", "cosine", "lr_schedule"), ("action_mapping", "tanh", "action_mapping"),
                               ("normalize_obs", "yes", "normalize_obs"), ("normalize_clip", 0, "normalize_clip")):

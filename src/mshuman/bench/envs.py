@@ -22,10 +22,9 @@ def make_walk(model: str | None, frame_skip: int, **kwargs):
 def _timed(obj, name: str, totals: dict, key: str):
     """Temporarily wrap ``obj.name`` so that its time accumulates in ``totals[key]``."""
     original = getattr(obj, name, None)
-    if original is None:
-        totals.setdefault(key, 0.0)
-        yield
-        return
+    if not callable(original):
+        raise RuntimeError(f"step breakdown: {type(obj).__name__} has no method {name!r}; update "
+                           "MuscleEnv.STEP_PHASES (mshuman/envs/base.py) to the step's methods")
 
     def wrapper(*a, **k):
         t0 = time.perf_counter()
@@ -43,18 +42,6 @@ def _timed(obj, name: str, totals: dict, key: str):
             setattr(obj, name, original)
         else:
             delattr(obj, name)  # uncover the class's method again
-
-
-# What the breakdown times: (attribute path on the base env, method, breakdown key); see
-# mshuman.envs.base.MuscleEnv.step.
-BREAKDOWN_METHODS = [
-    ("", "_reference_at", "reference_query"),
-    ("obs_normaliser", "fill", "observation"),
-    ("", "tracking_errors", "reward"),
-    ("", "_reward", "reward"),
-    ("", "_set_action", "action"),
-    ("", "_diverged", "divergence_check"),
-]
 
 
 class EnvRunner:
@@ -84,13 +71,13 @@ class EnvRunner:
     def breakdown(self, seconds: float) -> dict:
         """Share of step time in physics (``mujoco.mj_step``), the env's named parts and the wrappers.
 
-        Timers wrap ``mujoco.mj_step`` and the methods in ``BREAKDOWN_METHODS``; their overhead is included
+        Timers wrap ``mujoco.mj_step`` and the env's ``STEP_PHASES`` (:class:`mshuman.envs.base.MuscleEnv`); their overhead is included
         in this measurement only.
         """
         base = self.base
         totals: dict[str, float] = {}
         with _timed(mujoco, "mj_step", totals, "physics"):
-            stack = [_timed(getattr(base, path) if path else base, m, totals, key) for path, m, key in BREAKDOWN_METHODS]
+            stack = [_timed(getattr(base, path) if path else base, m, totals, key) for path, m, key in base.STEP_PHASES]
             for cm in stack:
                 cm.__enter__()
             try:

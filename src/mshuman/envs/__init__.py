@@ -28,16 +28,27 @@ class Task:
     title: str  # its row in the paper's Table I
     paper_steps: tuple[int, int]  # (M, N): collection and training stage env steps (Sec. IV-B)
     paper_net: tuple[int, int]  # SAC policy and Q-function hidden widths (Sec. IV-B)
+    config: str  # its settings dataclass in mshuman.envs.config
+
+    def check_settings(self, settings: dict) -> None:
+        """Refuse ``gymnasium.make`` keywords that are not this task's settings or hold bad values, without
+        building the env (:func:`mshuman.envs.config.make_config`)."""
+        from mshuman.envs import config
+
+        fields = {k: v for k, v in settings.items() if k not in ENV_ARGUMENTS}
+        config.make_config(getattr(config, self.config), None, fields)
 
 
 TASKS: dict[str, Task] = {t.key: t for t in (
     Task("walk", "mshuman/Walk-v0", "mshuman.envs.walk:WalkEnv", "Walking forward",
-         (15_000_000, 20_000_000), (512, 300)),
+         (15_000_000, 20_000_000), (512, 300), "WalkConfig"),
     Task("exo", "mshuman/ExoWalk-v0", "mshuman.envs.exo_walk:ExoWalkEnv", "Human-Exo interaction",
-         (15_000_000, 15_000_000), (512, 300)),
+         (15_000_000, 15_000_000), (512, 300), "ExoWalkConfig"),
     Task("prosthetic", "mshuman/ProstheticWalk-v0", "mshuman.envs.prosthetic_walk:ProstheticWalkEnv",
-         "Prosthetic walking", (15_000_000, 15_000_000), (400, 300)),
+         "Prosthetic walking", (15_000_000, 15_000_000), (400, 300), "ProstheticWalkConfig"),
 )}
+# gymnasium.make keywords of every task that are not settings (mshuman.envs.base.MuscleEnv)
+ENV_ARGUMENTS = ("model", "model_file", "model_dir", "reference", "config", "render_mode")
 ENV_IDS = {t.gym_id: t.entry_point for t in TASKS.values()}
 
 

@@ -220,6 +220,18 @@ class MuscleEnv(gym.Env):
         **overrides: top-level config fields (``control_dt``, ``frame_skip``, ``max_cycles``, ``random_start`` ...).
     """
 
+    # The parts of :meth:`step` besides ``mujoco.mj_step``, as (attribute path, method, phase): what
+    # ``mshuman bench``'s step breakdown times. Kept here, beside the methods, so that renaming one renames it
+    # here (tests/envs/test_walk.py checks that every entry exists).
+    STEP_PHASES = (
+        ("", "_reference_at", "reference_query"),
+        ("obs_normaliser", "fill", "observation"),
+        ("", "tracking_errors", "reward"),
+        ("", "_reward", "reward"),
+        ("", "_set_action", "action"),
+        ("", "_diverged", "divergence_check"),
+    )
+
     metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 50}
     variant: ClassVar[str | None] = None
     config_class: ClassVar[type] = WalkConfig

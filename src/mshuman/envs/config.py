@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 from mshuman.envs.assist import RootAssist
 from mshuman.errors import MshumanError
+from mshuman.settings import AT_LEAST_ONE, FRACTION, NON_NEGATIVE, POSITIVE, check_fields
 
 
 @dataclass
@@ -111,20 +112,21 @@ class ProstheticWalkConfig(WalkConfig):
     """Walking with a right below-knee prosthesis and a crutch; reward and observation as in Walk."""
 
 
-def make_config(cls: type, config=None, overrides: dict | None = None):
+def make_config(cls: type, config=None, overrides: dict | None = None, *, check: bool = True):
     """``config`` (an instance of ``cls``, a dict of fields, or None for the defaults) with ``overrides``.
 
-    Raises :class:`MshumanError` naming unknown fields.
+    Raises :class:`MshumanError` naming unknown fields, or (``check``) a value of the wrong type or out of
+    its range (:func:`validate`).
     """
     if config is None:
         config = cls()
     elif isinstance(config, dict):
-        config = make_config(cls, None, config)
+        config = make_config(cls, None, config, check=False)
     elif not isinstance(config, cls):
         raise MshumanError(f"config must be a {cls.__name__} (or a dict of its fields), got {type(config).__name__}")
     overrides = {k: v for k, v in (overrides or {}).items() if v is not None}
     if not overrides:
-        return config
+        return validate(config) if check else config
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(overrides) - names)
     if unknown:
@@ -132,5 +134,30 @@ def make_config(cls: type, config=None, overrides: dict | None = None):
     for key, value in overrides.items():  # a dict for a nested dataclass field updates that dataclass
         current = getattr(config, key)
         if isinstance(value, dict) and dataclasses.is_dataclass(current):
-            overrides[key] = make_config(type(current), current, value)
-    return dataclasses.replace(config, **overrides)
+            overrides[key] = make_config(type(current), current, value, check=False)
+    config = dataclasses.replace(config, **overrides)
+    return validate(config) if check else config
+
+
+# ---- validation --------------------------------------------------------------------------------------
+# Allowed ranges of the numeric settings, by class and field (mshuman.settings: types are checked too, so an
+# int field refuses 2.7 and a bool field refuses 1).
+BOUNDS: dict[str, dict[str, tuple]] = {
+    "WalkReward": {"scale": POSITIVE, "w_q": NON_NEGATIVE, "w_qvel": NON_NEGATIVE, "w_c": NON_NEGATIVE},
+    "ExoReward": {"w_m": NON_NEGATIVE, "w_c": NON_NEGATIVE},
+    "Termination": {"fall_height_fraction": FRACTION, "max_tracking_rms": POSITIVE, "max_qvel": POSITIVE},
+    "ObservationScales": {name: POSITIVE for name in ("angular_velocity", "linear_velocity", "unlimited_angle",
+                                                       "unlimited_length", "root_offset", "bandage_elongation",
+                                                       "clip")},
+    "WalkConfig": {"control_dt": POSITIVE, "frame_skip": AT_LEAST_ONE, "max_cycles": POSITIVE,
+                   "start_phase": (0.0, 1.0, False, True), "init_noise": NON_NEGATIVE},
+    "ExoPID": {"integral_limit": NON_NEGATIVE},
+    "RootAssist": {"strength": NON_NEGATIVE, "frequency_hz": NON_NEGATIVE, "damping_ratio": NON_NEGATIVE,
+                   "weight_support": FRACTION},
+}
+
+
+def validate(config):
+    """``config`` itself when every field has its type and lies in its range (:data:`BOUNDS`); else
+    :class:`MshumanError` naming the field (dotted), the value and what is allowed."""
+    return check_fields(config, BOUNDS, "task setting")

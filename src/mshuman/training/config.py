@@ -38,6 +38,7 @@ from typing import Any
 
 from mshuman.envs import TASKS
 from mshuman.errors import MshumanError
+from mshuman.settings import AT_LEAST_ONE, FRACTION, NON_NEGATIVE, POSITIVE, check_fields
 
 PRESETS = ("paper", "quick")
 LR_SCHEDULES = ("constant", "linear")
@@ -193,12 +194,17 @@ class TrainConfig:
             raise MshumanError(f"cannot read the run configuration {path}: {exc}") from exc
 
     def validate(self) -> TrainConfig:
-        """Raise :class:`MshumanError` for values no run can use."""
+        """Raise :class:`MshumanError` for values no run can use (types and ranges first: :data:`BOUNDS`)."""
         from mshuman.actions.latent import LATENT_KINDS
         from mshuman.training.methods import METHODS
 
+        check_fields(self, BOUNDS)
         if self.env_id is None and self.task not in TASKS:
             raise MshumanError(f"unknown task {self.task!r}; choose one of {', '.join(TASKS)}")
+        if not isinstance(self.env_kwargs, dict):
+            raise MshumanError(f"env_kwargs must be a table of task settings, got {self.env_kwargs!r}")
+        if self.env_id is None:
+            TASKS[self.task].check_settings(self.env_kwargs)
         if self.method not in METHODS:
             raise MshumanError(f"unknown method {self.method!r}; choose one of {', '.join(METHODS)}")
         if self.latent.kind not in LATENT_KINDS:
@@ -242,6 +248,23 @@ class TrainConfig:
         if self.record.steps < 1:
             raise MshumanError("record.steps must be >= 1")
         return self
+
+
+# Allowed ranges of the numbers (mshuman.settings checks the types too: latent.dim=abc or 2.5 is refused).
+BOUNDS: dict[str, dict[str, tuple]] = {
+    "TrainConfig": {"collect_steps": AT_LEAST_ONE, "train_steps": AT_LEAST_ONE, "seed": (0, None, False, False),
+                    "n_envs": AT_LEAST_ONE, "torch_threads": NON_NEGATIVE, "normalize_clip": POSITIVE,
+                    "sar_phi": FRACTION, "checkpoint_freq": AT_LEAST_ONE},
+    "SacConfig": {"learning_rate": POSITIVE, "buffer_size": AT_LEAST_ONE, "learning_starts": NON_NEGATIVE,
+                  "batch_size": AT_LEAST_ONE, "tau": (0.0, 1.0, True, False), "gamma": FRACTION,
+                  "train_freq": AT_LEAST_ONE, "env_steps_per_update": AT_LEAST_ONE},
+    "LatentConfig": {"dim": AT_LEAST_ONE, "holdout_fraction": (0.0, 1.0, False, True), "ica_max_iter": AT_LEAST_ONE,
+                     "ica_tol": POSITIVE, "ae_lr": POSITIVE, "ae_batch_size": AT_LEAST_ONE,
+                     "ae_max_epochs": AT_LEAST_ONE, "ae_patience": AT_LEAST_ONE,
+                     "ae_val_fraction": (0.0, 1.0, False, True), "ae_max_seconds": POSITIVE},
+    "RecordConfig": {"steps": AT_LEAST_ONE, "percentile": (0.0, 100.0, False, True)},
+    "EvalConfig": {"freq": AT_LEAST_ONE, "episodes": AT_LEAST_ONE},
+}
 
 
 def _from_dict(cls, d: dict, source: str):
