@@ -113,10 +113,6 @@ class QposCouplings:
         return out
 
 
-# Transitional: motion/retarget.py (outside this change) still imports QposCouplings by its former name.
-# Delete this line once it imports QposCouplings; it is not models.tree.JointCoupling.
-JointCoupling = QposCouplings
-
 
 # ---- feet and the floor ----------------------------------------------------------------------------
 def foot_geom_ids(model: mujoco.MjModel, profile=None) -> dict[str, np.ndarray]:

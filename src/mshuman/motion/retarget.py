@@ -32,7 +32,7 @@ from scipy.spatial.transform import Rotation
 from mshuman.errors import MshumanError
 from mshuman.motion.kinematics import (
     BodyFrame,
-    JointCoupling,
+    QposCouplings,
     body_frame,
     lowest_foot_points,
     lowest_points,
@@ -193,7 +193,7 @@ def retarget(reference: Reference, model: mujoco.MjModel, profile=None, *, frame
     root_q = {int(a) for a in solver.qadr}
     if solver.free:
         root_q |= set(range(int(solver.qadr[0]), int(solver.qadr[0]) + 7))
-    coupling = JointCoupling(model)
+    coupling = QposCouplings(model)
 
     table = np.tile(model.qpos0, (reference.n_frames, 1))
     used = []
