@@ -53,3 +53,13 @@ def test_locomotion_and_manipulation_variants(ms_human_dir):
     loco = load_model("ms-human-700-locomotion", model_dir=ms_human_dir)
     mani = load_model("ms-human-700-manipulation", model_dir=ms_human_dir)
     assert loco.model.nu == 100 and mani.model.nu == 81
+
+
+def test_an_explicit_model_dir_is_never_replaced_by_the_embedded_model(no_ms_human, tmp_path):
+    with pytest.raises(MshumanError, match="is not a directory"):
+        resolve(model_dir=tmp_path / "nonexistent")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(MshumanError, match=r"MS-Human-700.xml \(ms-human-700\) not found"):
+        resolve(model_dir=empty)
+    assert resolve().name == "myofullbody"  # without one, the fallback stays (with its note)

@@ -30,7 +30,7 @@ def test_force_replaces_only_a_previous_run(tmp_path):
     with pytest.raises(MshumanError, match="not empty"):
         RunDirectory.create(run.path)
     RunDirectory.create(run.path, force=True)
-    assert list(run.path.iterdir()) == []
+    assert [p.name for p in run.path.iterdir()] == ["run.lock"]  # only the writer's lock stays
 
 
 def test_resume_needs_a_run_and_no_other_options(tmp_path, capsys):

@@ -111,7 +111,8 @@ def resolve(
     """Pick the model a command runs on.
 
     ``model_file`` wins; then an explicit ``name``; with neither, MS-Human-700 when present, else the
-    embedded MyoFullBody with a note saying why.
+    embedded MyoFullBody with a note saying why. A given ``model_dir`` must exist, and one that does not hold
+    MS-Human-700 is an error, not a reason to fall back.
     """
     if model_file is not None:
         if name is not None:
@@ -122,6 +123,8 @@ def resolve(
         return ModelSource(path.stem, path.resolve(), "--model-file")
     if name is not None:
         return locate(name, model_dir)
+    if model_dir is not None:  # an explicit directory is never replaced by the embedded model
+        return locate(DEFAULT_MODEL, model_dir)
     try:
         return locate(DEFAULT_MODEL, model_dir)
     except MshumanError as exc:

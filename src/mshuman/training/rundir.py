@@ -30,6 +30,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -40,6 +41,7 @@ from mshuman.training.replay import ReplayStore
 EVAL_FIELDS = ("env_steps", "stage", "stage_steps", "return_mean", "return_std", "return_min", "return_max",
                "length_mean", "tracking_rms_mean", "diverged", "wall_time_s")
 RUN_FILES = ("config.json", "progress.json")
+LOCK_FILE = "run.lock"  # held (flock) by the process writing the run
 
 
 class RunDirectory:
@@ -47,35 +49,79 @@ class RunDirectory:
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
+        self._lock = None  # the open lock file of a writer (create/open with lock=True)
 
     # ---- opening --------------------------------------------------------------------------------------
     @classmethod
     def create(cls, path: str | Path, force: bool = False) -> RunDirectory:
-        """A new run in ``path``: refuses a non-empty directory unless ``force`` (which then removes a previous
-        run there; a non-empty directory that is not a run is never removed)."""
+        """A new run in ``path``, locked for this process (:meth:`lock`): refuses a non-empty directory unless
+        ``force`` (which then removes a previous run there; a non-empty directory that is not a run is never
+        removed), and a directory another process is writing."""
         path = Path(path)
         if path.exists() and not path.is_dir():
             raise MshumanError(f"{path} exists and is not a directory; give another --out")
-        if path.is_dir() and any(path.iterdir()):
-            if not force:
-                raise MshumanError(f"{path} is not empty; continue that run with `mshuman train --resume {path}`, "
-                                   "overwrite it with --force, or give another --out")
-            if not (path / "config.json").is_file():
-                raise MshumanError(f"{path} is not empty and is not an mshuman run (no config.json); --force only "
-                                   "replaces runs; give another --out")
+        existing = path.is_dir() and any(c.name != LOCK_FILE for c in path.iterdir())
+        if existing and not force:
+            raise MshumanError(f"{path} is not empty; continue that run with `mshuman train --resume {path}`, "
+                               "overwrite it with --force, or give another --out")
+        if existing and not (path / "config.json").is_file():
+            raise MshumanError(f"{path} is not empty and is not an mshuman run (no config.json); --force only "
+                               "replaces runs; give another --out")
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise MshumanError(f"cannot create the run directory {path}: {exc.strerror}; give another --out") from exc
+        run = cls(path)
+        run.lock()
+        if existing:
             for child in path.iterdir():
-                shutil.rmtree(child) if child.is_dir() else child.unlink()
-        path.mkdir(parents=True, exist_ok=True)
-        return cls(path)
+                if child.name != LOCK_FILE:
+                    shutil.rmtree(child) if child.is_dir() else child.unlink()
+        return run
 
     @classmethod
-    def open(cls, path: str | Path) -> RunDirectory:
-        """An existing run (``config.json`` must be there)."""
+    def open(cls, path: str | Path, lock: bool = False) -> RunDirectory:
+        """An existing run (``config.json`` must be there); ``lock``: as its writer (``--resume``)."""
         path = Path(path)
         if not (path / "config.json").is_file():
             raise MshumanError(f"{path} is not an mshuman run directory (no config.json); give the --out of "
                                "`mshuman train`")
-        return cls(path)
+        run = cls(path)
+        if lock:
+            run.lock()
+        return run
+
+    def lock(self) -> None:
+        """Become the run's only writer: an exclusive ``flock`` on ``run.lock`` held until this process ends
+        (a killed process releases it). Another live writer is refused with its pid."""
+        try:
+            import fcntl
+        except ImportError:  # no flock on this platform: one writer is the user's care
+            return
+        f = open(self.path / LOCK_FILE, "a+")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "another process"
+            f.close()
+            if holder == str(os.getpid()):  # this process writes it already (another handle of the same run)
+                return
+            raise MshumanError(f"{self.path} is being written by process {holder} (a run training now); wait for it "
+                               "to finish or stop it, then --resume") from None
+        except OSError:  # a file system without locks (some network mounts): go on unlocked
+            return
+        f.seek(0)
+        f.truncate()
+        f.write(f"{os.getpid()}\n")
+        f.flush()
+        self._lock = f
+
+    def unlock(self) -> None:
+        """Give up the writer's lock (the run is done; a process that ends gives it up anyway)."""
+        if self._lock is not None:
+            self._lock.close()
+            self._lock = None
 
     # ---- files ------------------------------------------------------------------------------------------
     def config(self):

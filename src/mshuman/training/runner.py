@@ -64,16 +64,39 @@ def train(config: TrainConfig, out: str | Path, *, force: bool = False, progress
     Returns the content of ``out/metrics.json``.
     """
     config.validate()
+    check_device(config.device)
     run = RunDirectory.create(out, force=force)
-    config.save(run.path / "config.json")
-    return _Trainer(config, run, progress).run()
+    try:
+        config.save(run.path / "config.json")
+        return _Trainer(config, run, progress).run()
+    finally:
+        run.unlock()
 
 
 def resume(run_dir: str | Path, *, progress: bool = True) -> dict:
     """Continue the run in ``run_dir`` from its last checkpoint (same config, step count, replay buffer)."""
-    run = RunDirectory.open(run_dir)
-    config = run.config().validate()
-    return _Trainer(config, run, progress).run()
+    run = RunDirectory.open(run_dir, lock=True)
+    try:
+        config = run.config().validate()
+        check_device(config.device)
+        return _Trainer(config, run, progress).run()
+    finally:
+        run.unlock()
+
+
+def check_device(device: str) -> str:
+    """Refuse a torch device this machine cannot run on (never a silent fall back to the CPU)."""
+    import torch
+
+    kind = str(device).split(":")[0]
+    if kind == "cuda" and not torch.cuda.is_available():
+        raise MshumanError(f"device {device}: this torch build sees no CUDA GPU (torch.cuda.is_available() is "
+                           "False); use --device cpu (or auto, which picks the GPU when there is one)")
+    if kind == "mps" and not torch.backends.mps.is_available():
+        raise MshumanError(f"device {device}: MPS is not available here; use --device cpu or auto")
+    if kind not in ("auto", "cpu", "cuda", "mps"):
+        raise MshumanError(f"device {device!r}: choose auto, cpu, cuda (cuda:N) or mps")
+    return device
 
 
 def effective_budget(config: TrainConfig, stage: Stage) -> int:
@@ -123,6 +146,16 @@ class _Trainer:
     def elapsed(self) -> float:
         return self.wall_before + time.perf_counter() - self.t_start
 
+    def estimate(self, step: int) -> str:
+        """"; R steps/s, about T left" at the rate since the stage started or resumed (empty before any step)."""
+        done, seconds = step - self.rate_from[0], time.perf_counter() - self.rate_from[1]
+        if done <= 0 or seconds <= 0:
+            return ""
+        rate = done / seconds
+        left = max(0, self.total_steps - step) / rate
+        return f"; {rate:.0f} steps/s, about {left / 3600:.1f} h left" if left >= 3600 else \
+            f"; {rate:.0f} steps/s, about {left / 60:.0f} min left"
+
     def say(self, text: str) -> None:
         self.run_dir.log(f"[{time.strftime('%Y-%m-%d %H:%M:%S')}] {text}")
         if self.progress:
@@ -147,10 +180,17 @@ class _Trainer:
             return previous
         done_steps = sum(s["env_steps"] for s in self.state["stages"].values())
         total = sum(effective_budget(cfg, s) for s in self.method.stages)
+        self.total_steps, self.rate_from = total, (done_steps, time.perf_counter())  # the log's time estimate
         self.bar = tqdm(total=total, initial=done_steps, unit="step", disable=not self.progress,
                         dynamic_ncols=True, file=sys.stderr, desc=f"{cfg.method} {cfg.task}")
         self.say(f"session {self.session}: {cfg.method} on {cfg.task} ({cfg.gym_id}), preset {cfg.preset}, "
                  f"M = {cfg.collect_steps}, N = {cfg.train_steps}, seed {cfg.seed}")
+        task = self.envs.eval_task().unwrapped
+        asked = sum(stage_budget(s, int(cfg.collect_steps), int(cfg.train_steps)) for s in self.method.stages)
+        rounded = f" (rounded up from {asked} to whole rollouts of {cfg.update_schedule()[0] * cfg.n_envs})" \
+            if total != asked else ""
+        self.say(f"model {task.loaded.name} ({task.n_muscles} muscles){'; ' + task.model_note if task.model_note else ''}"
+                 f"; {total} env steps in all{rounded}, {done_steps} done")
         if "baselines" not in self.state:  # the passive and random policies under this run's task settings
             self.state["baselines"] = evaluate_baselines(self.envs.eval_task(), cfg.eval.episodes,
                                                          EVAL_SEED + 1000 * cfg.seed)
@@ -247,6 +287,7 @@ class _Trainer:
                      f"{model.observation_space.shape[0]} observations) for {budget} env steps")
         model.set_logger(configure(str(sdir / "tb"), ["tensorboard"]))
         start_step = int(model.num_timesteps)
+        self.rate_from = (offset + start_step, time.perf_counter())
         sim0 = self.envs.step_time_s()
         eval_seed = EVAL_SEED + 1000 * cfg.seed
         stage_timers = {"evaluation": 0.0, "checkpoints": 0.0}
@@ -277,7 +318,7 @@ class _Trainer:
             stage_timers["evaluation"] += dt
             self.say(f"eval @ {step} env steps ({stage.name}): return {row['return_mean']:.2f} ± "
                      f"{row['return_std']:.2f}, length {row['length_mean']:.0f}, tracking rms "
-                     f"{row['tracking_rms_mean']:.3f} rad ({dt:.1f} s)")
+                     f"{row['tracking_rms_mean']:.3f} rad ({dt:.1f} s){self.estimate(int(step))}")
 
         def save_checkpoint() -> None:
             t = time.perf_counter()
