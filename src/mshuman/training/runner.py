@@ -209,7 +209,8 @@ class _Trainer:
                     self.record()
                 else:
                     self.fit()
-                self.state["done"].append(key)
+                if key not in self.state["done"]:  # stages record themselves (run_stage)
+                    self.state["done"].append(key)
                 self.save_state()
                 self.write_metrics(complete=False)
             metrics = self.write_metrics(complete=True)
@@ -365,6 +366,9 @@ class _Trainer:
         if self.bar is not None:
             self.bar.n = offset + n_steps
             self.bar.refresh()
+        # the stage is recorded as done before its checkpoints go: a kill in between resumes after the stage
+        self.state["done"].append(f"stage:{stage.name}")
+        self.save_state()
         run.drop_checkpoints(stage.name)
 
     def current_timers(self, model: TimedSAC, sim0: float, stage_timers: dict) -> dict:
