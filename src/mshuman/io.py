@@ -66,3 +66,46 @@ def json_default(o):
     if isinstance(o, Path):
         return str(o)
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+# ---- checked reads: a damaged file names itself and the fix ------------------------------------------
+DAMAGED_HINT = "the file is damaged (a full disk or a copy cut short?); restore it or start the run again"
+
+
+def read_json(path: str | Path, expect: type | tuple = (dict, list), *, hint: str = DAMAGED_HINT):
+    """The JSON in ``path``, which must parse and be of type ``expect``; else :class:`MshumanError` naming the
+    file, what is wrong and ``hint``."""
+    from mshuman.errors import MshumanError
+
+    path = Path(path)
+    try:
+        obj = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise MshumanError(f"{path}: no such file; {hint}") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise MshumanError(f"{path}: not readable JSON ({exc}); {hint}") from None
+    if not isinstance(obj, expect):
+        names = " or ".join(t.__name__ for t in (expect if isinstance(expect, tuple) else (expect,)))
+        raise MshumanError(f"{path}: holds a {type(obj).__name__} where a {names} belongs; {hint}")
+    return obj
+
+
+def read_npz(path: str | Path, members: tuple[str, ...] = (), *, hint: str = DAMAGED_HINT) -> dict[str, np.ndarray]:
+    """Every array of the ``.npz`` at ``path`` (loaded, checked by the zip's CRCs), which must hold
+    ``members``; else :class:`MshumanError` naming the file, what is wrong and ``hint``."""
+    import zipfile
+
+    from mshuman.errors import MshumanError
+
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise MshumanError(f"{path}: no such file; {hint}") from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise MshumanError(f"{path}: not a readable .npz ({exc}); {hint}") from None
+    missing = [m for m in members if m not in arrays]
+    if missing:
+        raise MshumanError(f"{path}: missing arrays {missing}; {hint}")
+    return arrays

@@ -22,7 +22,6 @@ rebuilds it around an environment and refuses one whose muscles differ.
 
 from __future__ import annotations
 
-import json
 from abc import abstractmethod
 from pathlib import Path
 from typing import ClassVar
@@ -31,7 +30,7 @@ import gymnasium as gym
 import numpy as np
 
 from mshuman.errors import MshumanError
-from mshuman.io import write_json_atomic
+from mshuman.io import read_json, write_json_atomic
 
 META_FILE = "representation.json"
 
@@ -166,7 +165,7 @@ def read_meta(path: str | Path) -> dict:
     meta_file = path / META_FILE
     if not meta_file.is_file():
         raise MshumanError(f"{path} is not a saved action representation (no {META_FILE})")
-    return json.loads(meta_file.read_text())
+    return read_json(meta_file, dict)
 
 
 def load_representation(env: gym.Env, path: str | Path) -> ActionRepresentation:

@@ -22,7 +22,6 @@ the PCA's ``pca_explained_variance_ratio`` on the training frames for ``pca-ica`
 from __future__ import annotations
 
 import itertools
-import json
 import time
 import warnings
 from pathlib import Path
@@ -33,10 +32,11 @@ import numpy as np
 
 from mshuman.actions.base import ActionRepresentation, register_representation
 from mshuman.errors import MshumanError
-from mshuman.io import atomic_path, save_npz_atomic, write_json_atomic
+from mshuman.io import atomic_path, read_json, read_npz, save_npz_atomic, write_json_atomic
 
 LATENT_KINDS = ("pca-ica", "autoencoder")
 LATENT_META = "latent.json"
+REFIT_HINT = "the fitted latent model is damaged; restore it from a copy or train the run again"
 
 
 def split_frames(x: np.ndarray, fraction: float) -> tuple[np.ndarray, np.ndarray]:
@@ -101,7 +101,7 @@ class LatentModel:
         meta_file = path / LATENT_META
         if not meta_file.is_file():
             raise MshumanError(f"{path} holds no fitted latent model (no {LATENT_META})")
-        meta = json.loads(meta_file.read_text())
+        meta = read_json(meta_file, dict, hint=REFIT_HINT)
         cls = {c.kind: c for c in (PcaIcaLatent, AutoencoderLatent)}.get(meta.get("kind"))
         if cls is None:
             raise MshumanError(f"{meta_file}: unknown latent kind {meta.get('kind')!r}; known: {', '.join(LATENT_KINDS)}")
@@ -175,8 +175,7 @@ class PcaIcaLatent(LatentModel):
 
     @classmethod
     def _load(cls, path: Path, meta: dict) -> PcaIcaLatent:
-        with np.load(path / "pca_ica.npz") as f:
-            arrays = {k: f[k] for k in f.files}
+        arrays = read_npz(path / "pca_ica.npz", ("enc_w", "enc_b", "dec_w", "dec_b"), hint=REFIT_HINT)
         core = {k: arrays.pop(k) for k in ("enc_w", "enc_b", "dec_w", "dec_b")}
         return cls(**core, pieces=arrays, metrics=meta.get("metrics"), fit_info=meta.get("fit_info"))
 

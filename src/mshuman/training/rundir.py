@@ -29,13 +29,12 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import os
 import shutil
 from pathlib import Path
 
 from mshuman.errors import MshumanError
-from mshuman.io import atomic_path, write_json_atomic, write_text_atomic
+from mshuman.io import DAMAGED_HINT, atomic_path, read_json, write_json_atomic, write_text_atomic
 from mshuman.training.replay import ReplayStore
 
 EVAL_FIELDS = ("env_steps", "stage", "stage_steps", "return_mean", "return_std", "return_min", "return_max",
@@ -144,7 +143,7 @@ class RunDirectory:
         p = self.path / name
         if not p.is_file():
             return default
-        return json.loads(p.read_text())
+        return read_json(p)
 
     def write_json(self, name: str, obj) -> Path:
         return write_json_atomic(self.path / name, obj)
@@ -175,7 +174,10 @@ class RunDirectory:
         pointer = self.checkpoint_root(stage) / "latest.json"
         if not pointer.is_file():
             return None
-        d = self.checkpoint_root(stage) / json.loads(pointer.read_text())["dir"]
+        entry = read_json(pointer, dict)
+        if not isinstance(entry.get("dir"), str):
+            raise MshumanError(f"{pointer}: names no checkpoint directory; {DAMAGED_HINT}")
+        d = self.checkpoint_root(stage) / entry["dir"]
         return d if (d / "model.zip").is_file() and (d / "state.json").is_file() else None
 
     def replay_store(self, stage: str) -> ReplayStore:
@@ -281,9 +283,9 @@ def pack_policy(run_dir: str | Path, out: str | Path, stage: str | None = None, 
         shutil.copy2(model_file.parent / NORMALIZER_FILE, dst_stage / NORMALIZER_FILE)
     step = None
     if (model_file.parent / "state.json").is_file():  # a checkpoint
-        step = json.loads((model_file.parent / "state.json").read_text()).get("step")
+        step = read_json(model_file.parent / "state.json", dict).get("step")
     elif (model_file.parent / "best.json").is_file():  # the best-evaluated policy
-        step = json.loads((model_file.parent / "best.json").read_text()).get("stage_steps")
+        step = read_json(model_file.parent / "best.json", dict).get("stage_steps")
     write_json_atomic(out / "packed.json", {"from": str(run.path), "stage": name, "model": str(model_file),
                                              "stage_steps": step, "best": bool(best)})
     return out

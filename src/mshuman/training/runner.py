@@ -20,7 +20,6 @@ collecting, replay-buffer writes, env construction).
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from pathlib import Path
@@ -34,7 +33,7 @@ from mshuman.actions import (
     make_representation,
 )
 from mshuman.actions.base import META_FILE
-from mshuman.io import save_npz_atomic
+from mshuman.io import read_json, save_npz_atomic
 from mshuman.errors import MshumanError
 from mshuman.training.config import TrainConfig
 from mshuman.training.envs import RunEnvs
@@ -260,7 +259,7 @@ class _Trainer:
         vec = wrap_normalizer(vec, cfg, ckpt)  # running observation statistics, restored from the checkpoint
         normalize = vec.normalize_obs if cfg.normalize_obs else (lambda o: o)
         if ckpt is not None:
-            cstate = json.loads((ckpt / "state.json").read_text())
+            cstate = read_json(ckpt / "state.json", dict)
             model = TimedSAC.load(str(ckpt / "model.zip"), env=vec, device=cfg.device)
             replay_seq = cstate.get("replay_seq")
             if replay_seq is None:  # a checkpoint of an earlier version: the whole buffer pickled by SB3
