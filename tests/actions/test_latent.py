@@ -53,6 +53,7 @@ def test_pca_ica_affine_maps_equal_the_sklearn_chain():
     assert np.allclose(latent.encode(train).min(axis=0), -1) and np.allclose(latent.encode(train).max(axis=0), 1)
 
 
+@pytest.mark.slow  # 4 s under load: 60 training epochs
 def test_autoencoder_recovers_ten_sources_with_d_10():
     x = synthetic_activations()
     latent = fit_latent(x, "autoencoder", dim=10, hidden=(64,), lr=1e-2, max_epochs=60, patience=10, batch_size=128)

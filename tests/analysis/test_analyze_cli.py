@@ -10,6 +10,7 @@ import pytest
 from mshuman.cli import main
 
 
+@pytest.mark.slow  # 6 s under load: the whole analyze command
 def test_analyze_the_reference_end_to_end(tmp_path, capsys):
     emg = tmp_path / "emg.csv"
     emg.write_text("# map: GAS=gastrocnemius_soleus\ngait_percent,TA,GAS\n0,0.8,0.1\n50,0.1,0.9\n100,0.8,0.1\n")

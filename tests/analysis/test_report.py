@@ -45,6 +45,7 @@ def test_every_file_of_the_report_is_written(tmp_path):
     assert len((tmp_path / "joint_angles.csv").read_text().splitlines()) == 1 + 101
 
 
+@pytest.mark.slow  # 10 s under load: video and filmstrip
 def test_video_and_filmstrip_of_a_model(tmp_path, myofullbody):
     from mshuman.motion import default_reference
 

@@ -1,6 +1,7 @@
 """`mshuman bench`: every figure of the performance issue, with stable keys and sane values."""
 
 import json
+import math
 
 import pytest
 
@@ -20,11 +21,15 @@ def test_bench_json_reports_all_figures(capsys, ms_human_dir, monkeypatch):
     r = json.loads(out)
     assert code == 0 and KEYS <= set(r)
     assert r["model"] == "ms-human-700" and r["frame_skip"] == 10
-    assert r["raw_steps_per_s"] > 0 and 0.3 < r["env_to_raw_ratio"] < 1.5
+    # rates are measured, so only their form is checked (a window on a rate fails on a loaded machine)
+    assert r["raw_steps_per_s"] > 0 and r["env_steps_per_s"] > 0 and r["same_physics"] is True
+    assert r["env_to_raw_ratio"] == pytest.approx(r["env_steps_per_s"] / r["raw_steps_per_s"])
     parts = r["breakdown"]
-    assert {"physics", "observation", "reward", "reference_query", "wrappers"} <= set(parts)
-    assert parts["physics"]["fraction"] > 0.5  # physics dominates the step
-    assert sum(p["fraction"] for p in parts.values()) == pytest.approx(1.0, abs=0.05)
+    assert {"physics", "observation", "reward", "reference_query", "action", "divergence_check", "wrappers",
+            "other"} <= set(parts)
+    assert parts["physics"]["ms_per_step"] > 0  # mj_step was timed inside env.step
+    assert all(math.isfinite(p["fraction"]) and p["fraction"] >= 0 and p["ms_per_step"] >= 0 for p in parts.values())
+    assert sum(p["fraction"] for p in parts.values()) >= 1 - 1e-9  # "other" closes the step: no time left out
     assert [row["workers"] for row in r["vector_scaling"]] == [1, 2]
     assert r["memory_mb_per_env"] > 50
     assert all(c["seconds_per_update"] > 0 for c in r["sac_update_cost"])

@@ -68,6 +68,7 @@ def test_gains_and_applied_wrench(model_name, request):
     env.close()
 
 
+@pytest.mark.slow  # 4 s under load: two rollouts
 def test_harness_holds_the_pelvis_that_falls_without_it(walk_myo):
     free = _zero_steps(walk_myo, 60)
     assert free[-1]["fell"]  # no muscle activity: collapses within 1.2 s

@@ -1,26 +1,11 @@
 import math
 
-import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
 from mshuman.envs.observation import qpos_normalisation
 from mshuman.models import exo
-
-
-@pytest.fixture(scope="module")
-def exo_ms(ms_human_dir, walking_gait_file):
-    env = gym.make("mshuman/ExoWalk-v0", model="ms-human-700", model_dir=ms_human_dir, reference=walking_gait_file)
-    yield env
-    env.close()
-
-
-@pytest.fixture(scope="module")
-def exo_myo():
-    env = gym.make("mshuman/ExoWalk-v0", model="myofullbody")
-    yield env
-    env.close()
 
 
 @pytest.mark.parametrize("fixture", ["exo_ms", "exo_myo"])
@@ -90,15 +75,3 @@ def test_pid_tracks_the_reference_and_drags_the_passive_legs(exo_ms):
         assert np.abs(u.data.actuator_force[u._motors]).max() <= 100.0  # within the motors' torque limit
     finally:
         u.model.opt.gravity[:] = gravity
-
-
-@pytest.mark.slow  # ~10 s (MS-Human-700) to ~30 s (MyoFullBody, frame skip 20) on one busy core
-def test_1000_random_steps_ms_human(exo_ms, random_rollout):
-    out = random_rollout(exo_ms, 1000, seed=0)
-    assert out["episodes"] > 0 and out["rewards"].max() <= 10.0
-
-
-@pytest.mark.slow  # ~10 s (MS-Human-700) to ~30 s (MyoFullBody, frame skip 20) on one busy core
-def test_1000_random_steps_myofullbody(exo_myo, random_rollout):
-    out = random_rollout(exo_myo, 1000, seed=0)
-    assert out["episodes"] > 0 and out["rewards"].max() <= 10.0

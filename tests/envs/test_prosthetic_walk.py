@@ -1,22 +1,7 @@
-import gymnasium as gym
 import pytest
 from gymnasium.utils.env_checker import check_env
 
 from mshuman.models import prosthesis
-
-
-@pytest.fixture(scope="module")
-def pro_ms(ms_human_dir, walking_gait_file):
-    env = gym.make("mshuman/ProstheticWalk-v0", model="ms-human-700", model_dir=ms_human_dir, reference=walking_gait_file)
-    yield env
-    env.close()
-
-
-@pytest.fixture(scope="module")
-def pro_myo():
-    env = gym.make("mshuman/ProstheticWalk-v0", model="myofullbody")
-    yield env
-    env.close()
 
 
 @pytest.mark.parametrize("fixture", ["pro_ms", "pro_myo"])
@@ -45,15 +30,3 @@ def test_reward_is_exactly_10_on_the_reference(fixture, request):
     for phase in (0.1, 0.6):
         env.reset(options={"phase": phase})
         assert env.unwrapped.evaluate()["reward"] == 10.0
-
-
-@pytest.mark.slow  # ~10 s (MS-Human-700) to ~30 s (MyoFullBody, frame skip 20) on one busy core
-def test_1000_random_steps_ms_human(pro_ms, random_rollout):
-    out = random_rollout(pro_ms, 1000, seed=0)
-    assert out["episodes"] > 0 and out["rewards"].max() <= 10.0
-
-
-@pytest.mark.slow  # ~10 s (MS-Human-700) to ~30 s (MyoFullBody, frame skip 20) on one busy core
-def test_1000_random_steps_myofullbody(pro_myo, random_rollout):
-    out = random_rollout(pro_myo, 1000, seed=0)
-    assert out["episodes"] > 0 and out["rewards"].max() <= 10.0

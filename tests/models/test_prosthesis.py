@@ -183,6 +183,7 @@ def simulate_passive(loaded, seconds: float) -> mujoco.MjData:
     return d
 
 
+@pytest.mark.slow  # 4.5 s under load: 10 s of simulation
 def test_stable_ten_seconds_zero_excitation(pro_ms):
     d = simulate_passive(pro_ms, 10.0)
     assert d.time == pytest.approx(10.0)

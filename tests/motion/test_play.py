@@ -29,6 +29,7 @@ def test_builtin_gait_fits_myofullbody(myo_floor):
     assert set(d) >= {"penetration_mm", "sliding_mm_per_s", "sliding_mm_per_stance", "stance_fraction"}
 
 
+@pytest.mark.slow  # 8 s under load: video
 def test_play_writes_a_video(myo_floor, tmp_path):
     out = tmp_path / "walk.mp4"
     opt = PlayOptions(cycles=1, video_fps=4, width=160, height=120, rate=100)

@@ -22,6 +22,7 @@ def local_ray():
     ray.shutdown()
 
 
+@pytest.mark.slow  # 9 s under load: starts and stops Ray
 def test_a_request_a_local_instance_cannot_hold_is_refused(tmp_path):
     """compare's own local instance (``jobs`` runs' CPUs, the GPUs it finds) never grows: a run asking for more
     than it has is an error, not a task that waits forever. (First in the module: before ``local_ray`` connects.)"""

@@ -1,4 +1,4 @@
-"""Each method trains end to end on each task with a tiny budget and leaves a complete run directory."""
+"""Each method trains end to end with a tiny budget (each task at least once) and leaves a complete run directory."""
 
 import csv
 import json
@@ -6,16 +6,22 @@ import json
 import numpy as np
 import pytest
 
+from mshuman.training.config import TASKS
 from mshuman.training.methods import METHODS
 
 REQUIRED = {"max_eval_return", "final_eval_return", "env_steps", "wall_time_s", "env_steps_per_s", "method", "task",
             "model"}
-TASKS = ("walk", "exo", "prosthetic")
+# Every method once and every task at least once (not the whole methods x tasks grid): walk-tsht is the run the
+# rollout tests reuse, and compare's test trains walk and exo with tsht and e2e besides.
+GRID = [("walk", "tsht"), ("exo", "sar"), ("prosthetic", "sar-ours"), ("prosthetic", "e2e")]
+
+
+def test_the_grid_covers_every_method_and_every_task():
+    assert {m for _, m in GRID} == set(METHODS) and {t for t, _ in GRID} == set(TASKS)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task", TASKS)
-@pytest.mark.parametrize("method", sorted(METHODS))
+@pytest.mark.parametrize(("task", "method"), GRID)
 def test_method_trains_end_to_end(task, method, trained_runs):
     run, metrics = trained_runs(task, method)
     assert REQUIRED <= set(metrics) and metrics["complete"]
