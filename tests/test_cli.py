@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -91,3 +92,20 @@ def test_models_list_json(capsys, ms_human_dir):
     code, out, _ = run(capsys, "models", "list", "--model-dir", str(ms_human_dir), "--json")
     rows = {r["name"]: r for r in json.loads(out)}
     assert code == 0 and rows["ms-human-700"]["found"] and rows["myofullbody"]["found"]
+
+
+def test_unusable_outputs_are_one_line_errors(tmp_path, capsys):
+    from mshuman.cli import main
+
+    afile = tmp_path / "afile"
+    afile.write_text("mine")
+    for argv in (["train", "--preset", "quick", "--model", "myofullbody", "--out", str(afile / "run"), "--no-progress"],
+                 ["compare", "--runs", str(Path(__file__).parents[1] / "policies" / "legs-walk-tsht"), "--out",
+                  str(afile / "cmp")],
+                 ["analyze", "--policy", "reference", "--model", "myofullbody", "--out", str(afile / "rep")]):
+        code = main(argv)
+        err = capsys.readouterr().err.strip().splitlines()
+        errors = [line for line in err if "error" in line]
+        assert code == 2 and len(errors) == 1 and err[-1].startswith(f"mshuman {argv[0]}: error: "), err
+        assert not any("Traceback" in line for line in err) and str(afile) in err[-1]
+    assert afile.read_text() == "mine"

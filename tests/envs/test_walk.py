@@ -238,3 +238,17 @@ def test_early_termination_is_the_tracking_rms_limit(ms_human_dir, limit):
                 break
         assert terminated
     env.close()
+
+
+def test_step_phases_name_the_steps_methods(walk_ms):
+    from mshuman.bench.envs import _timed
+
+    base = walk_ms.unwrapped
+    for path, method, _ in base.STEP_PHASES:
+        assert callable(getattr(getattr(base, path) if path else base, method)), (path, method)
+    totals: dict = {}
+    with _timed(base, "tracking_errors", totals, "reward"):
+        base.tracking_errors()
+    assert totals["reward"] > 0.0 and "tracking_errors" not in vars(base)  # timed once, then uncovered
+    with pytest.raises(RuntimeError, match="STEP_PHASES"), _timed(base, "_no_such_method", totals, "x"):
+        pass

@@ -110,6 +110,7 @@ def analyze(run: str | Path | None, out: str | Path, *, policy: str = "run", epi
         raise MshumanError(f"--policy {policy!r}: use one of {', '.join(POLICIES)}")
     if episodes < 1:
         raise MshumanError(f"--episodes must be at least 1, got {episodes}")
+    Path(out).mkdir(parents=True, exist_ok=True)  # an unusable --out fails now, not after the rollouts
     meta: dict[str, str] = {}
     if policy == "run":
         if run is None:

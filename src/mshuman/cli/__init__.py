@@ -68,6 +68,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def os_error_message(exc: OSError) -> str:
+    """One line for a file-system error: what failed on which path, and what to do."""
+    import errno
+
+    where = f" {exc.filename}" if exc.filename else ""
+    if exc.filename2:
+        where += f" -> {exc.filename2}"
+    reason = exc.strerror or str(exc)
+    fix = {errno.ENOSPC: "free some disk space (or give --out on another disk), then run it again (a run: "
+                         "--resume; the last checkpoint is intact)",
+           errno.EACCES: "give a path you may write (--out)", errno.EROFS: "the file system is read-only; give "
+                         "--out on a writable one", errno.ENOTDIR: "a part of the path is a file, not a directory; "
+                         "give another --out", errno.ENOENT: "check the path",
+           errno.EEXIST: "a file of that name is in the way; give another --out"}.get(exc.errno, "check the path")
+    return f"cannot use{where}: {reason}; {fix}"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -78,6 +95,9 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except MshumanError as exc:
         print(f"mshuman {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # the file system refused: an unwritable or impossible path, a full disk
+        print(f"mshuman {args.command}: error: {os_error_message(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"mshuman {args.command}: interrupted", file=sys.stderr)
