@@ -18,7 +18,7 @@ SRC = Path(mshuman.__file__).resolve().parent
 # package -> the packages it may import (besides itself); "mshuman" is the root package (it registers the envs)
 BASE = {"errors", "io", "paths", "settings"}
 MAY_IMPORT = {
-    "errors": set(), "io": set(), "paths": {"errors"}, "settings": {"errors"},
+    "errors": set(), "io": {"errors"}, "paths": {"errors"}, "settings": {"errors"},
     "models": BASE,
     "motion": BASE | {"models"},
     "export": BASE | {"models"},

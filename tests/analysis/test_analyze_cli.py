@@ -73,7 +73,7 @@ def test_real_training_rollouts_become_analysis_rollouts(myofullbody):
 def test_env_settings_of_the_evaluation_parse_nested_and_reject_bad_items():
     from mshuman.errors import MshumanError
     from mshuman.training.config import TrainConfig
-    from mshuman.training.rollouts import task_settings
+    from mshuman.training.evaluation import task_settings
 
     # merged into a run's own settings field by field: the run's weight support survives
     run = TrainConfig(env_kwargs={"assist": {"strength": 1, "weight_support": 0.2}, "random_start": True})

@@ -10,7 +10,7 @@ POLICIES = Path(__file__).resolve().parents[2] / "policies"
 
 @pytest.mark.parametrize("name", ["legs-walk-tsht"])
 def test_a_committed_policy_beats_passive_and_random_on_the_same_episodes(name, ms_human_dir, monkeypatch):
-    from mshuman.training.rollouts import evaluate_baselines, evaluate_episodes, load_policy, task_of
+    from mshuman.training.evaluation import evaluate_baselines, evaluate_episodes, load_policy, task_of
 
     monkeypatch.setenv("MSHUMAN_HOME", str(ms_human_dir))
     env, predict = load_policy(POLICIES / name)

@@ -107,7 +107,7 @@ def test_normalisation_statistics_are_saved_restored_and_applied_as_vecnormalize
 
 def test_baselines_are_zero_and_uniform_excitations_on_the_same_episodes():
     import mshuman  # noqa: F401
-    from mshuman.training.rollouts import baseline_predict, evaluate_baselines, evaluate_episodes
+    from mshuman.training.evaluation import baseline_predict, evaluate_baselines, evaluate_episodes
 
     task = gym.make("mshuman/Walk-v0", **best_model(), termination={"max_tracking_rms": 0.15})
     n = task.action_space.shape[0]

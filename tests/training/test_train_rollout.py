@@ -93,7 +93,7 @@ def test_demo_writes_its_outputs(tmp_path, capsys):
 @pytest.mark.slow
 def test_pack_copies_one_policy_that_eval_loads(trained_runs, tmp_path, capsys):
     from mshuman.errors import MshumanError
-    from mshuman.training.rollouts import evaluate_episodes, load_policy
+    from mshuman.training.evaluation import evaluate_episodes, load_policy
     from mshuman.training.rundir import pack_policy
 
     run, _ = trained_runs("walk", "tsht")

@@ -27,7 +27,7 @@ from mshuman.envs import TASKS
 from mshuman.errors import MshumanError
 from mshuman.io import atomic_path, write_text_atomic
 from mshuman.training.methods import METHODS
-from mshuman.training.rollouts import BASELINES
+from mshuman.training.evaluation import BASELINES
 
 BASELINE_ORDER = tuple(BASELINES)
 BASELINE_TITLES = {"passive": "Passive (u = 0)", "random": "Random u"}  # how the table and the curves name them

@@ -71,11 +71,11 @@ def run_demo(out: str | Path = "mshuman-demo", *, model: str | None = None, mode
     from mshuman.analysis.comparison import load_run, plot_learning_curves
     from mshuman.models.rendering import write_video
     from mshuman.training.config import apply_overrides, preset
-    from mshuman.training.rollouts import evaluate_episodes, load_policy, rollout
+    from mshuman.training.evaluation import evaluate_episodes, load_policy, rollout
     from mshuman.training.runner import train
 
     from mshuman.models.registry import locate
-    from mshuman.training.rollouts import evaluate_baselines, task_of
+    from mshuman.training.evaluation import evaluate_baselines, task_of
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

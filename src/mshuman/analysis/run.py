@@ -99,7 +99,7 @@ def analyze(run: str | Path | None, out: str | Path, *, policy: str = "run", epi
         command: the command line, recorded in the report.
         settings: task settings of the run changed for the evaluation, ``KEY=VALUE`` items
             (``assist.strength=0``: an assisted policy without its harness;
-            :func:`mshuman.training.rollouts.task_settings`).
+            :func:`mshuman.training.evaluation.task_settings`).
         stage: the run's stage whose policy is analysed (``collect`` or ``train``; default the last one with a
             model or checkpoint); ``best``: that stage's best-evaluated policy.
 

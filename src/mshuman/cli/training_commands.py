@@ -138,7 +138,7 @@ def cmd_train(args) -> int:
 
 
 def cmd_eval(args) -> int:
-    from mshuman.training.rollouts import evaluate_run
+    from mshuman.training.evaluation import evaluate_run
 
     res = evaluate_run(args.run, episodes=args.episodes, seed=args.seed, video=args.video, stage=args.stage,
                        muscles=args.muscles, best=args.best)

@@ -3,7 +3,7 @@
 * :mod:`~mshuman.training.config` — :class:`TrainConfig` and the ``paper`` / ``quick`` presets;
 * :mod:`~mshuman.training.methods` — ``tsht``, ``e2e``, ``sar``, ``sar-ours`` as stage lists;
 * :mod:`~mshuman.training.runner` — :func:`train`, :func:`resume` (run directories, checkpoints);
-* :mod:`~mshuman.training.rollouts` — :func:`load_policy`, :func:`rollout`, evaluation;
+* :mod:`~mshuman.training.evaluation` — :func:`load_policy`, :func:`rollout`, evaluation;
 * :mod:`~mshuman.training.compare` — the method × task grid in parallel processes or as Ray tasks (its table
   and curves: :mod:`mshuman.analysis.comparison`; ``mshuman demo``: :mod:`mshuman.analysis.demo`).
 """
@@ -15,7 +15,8 @@ from importlib import import_module
 _EXPORTS = {
     "PRESETS": "config", "TrainConfig": "config", "apply_overrides": "config", "preset": "config",
     "METHODS": "methods",
-    "ROLLOUT_KEYS": "rollouts", "evaluate_episodes": "rollouts", "load_policy": "rollouts", "rollout": "rollouts",
+    "ROLLOUT_KEYS": "evaluation", "evaluate_episodes": "evaluation", "load_policy": "evaluation",
+    "rollout": "evaluation",
     "resume": "runner", "train": "runner",
 }
 __all__ = sorted(_EXPORTS)

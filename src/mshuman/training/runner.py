@@ -38,7 +38,7 @@ from mshuman.errors import MshumanError
 from mshuman.training.config import TrainConfig
 from mshuman.training.envs import RunEnvs
 from mshuman.training.methods import METHODS, Stage, stage_budget
-from mshuman.training.rollouts import evaluate_baselines, evaluate_episodes, record_activations
+from mshuman.training.evaluation import evaluate_baselines, evaluate_episodes, record_activations
 from mshuman.training.rundir import RunDirectory
 from mshuman.training.sac import (
     CheckpointCallback,

@@ -1,4 +1,5 @@
-"""Rollouts of trained policies: evaluation, recording for the latent fit, and full per-step records.
+"""Trained policies: loading them (with their representation and observation statistics), rolling them out,
+their deterministic evaluation beside the passive and random baselines, and recording for the latent fit.
 
 Public API for analysis (names are stable):
 
