@@ -20,6 +20,7 @@ collecting, replay-buffer writes, env construction).
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from pathlib import Path
@@ -81,6 +82,15 @@ def resume(run_dir: str | Path, *, progress: bool = True) -> dict:
         return _Trainer(config, run, progress).run()
     finally:
         run.unlock()
+
+
+def duration(seconds: float) -> str:
+    """A wall time for the log: "45 s", "12 min", "3.4 h" or "2.1 days"."""
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 5400:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h" if seconds < 172_800 else f"{seconds / 86_400:.1f} days"
 
 
 def check_device(device: str) -> str:
@@ -151,9 +161,7 @@ class _Trainer:
         if done <= 0 or seconds <= 0:
             return ""
         rate = done / seconds
-        left = max(0, self.total_steps - step) / rate
-        return f"; {rate:.0f} steps/s, about {left / 3600:.1f} h left" if left >= 3600 else \
-            f"; {rate:.0f} steps/s, about {left / 60:.0f} min left"
+        return f"; {rate:.0f} steps/s, about {duration(max(0, self.total_steps - step) / rate)} left"
 
     def say(self, text: str) -> None:
         self.run_dir.log(f"[{time.strftime('%Y-%m-%d %H:%M:%S')}] {text}")
@@ -188,15 +196,23 @@ class _Trainer:
         asked = sum(stage_budget(s, int(cfg.collect_steps), int(cfg.train_steps)) for s in self.method.stages)
         rounded = f" (rounded up from {asked} to whole rollouts of {cfg.update_schedule()[0] * cfg.n_envs})" \
             if total != asked else ""
-        self.say(f"model {task.loaded.name} ({task.n_muscles} muscles){'; ' + task.model_note if task.model_note else ''}"
-                 f"; {total} env steps in all{rounded}, {done_steps} done")
+        self.say(f"{task.model_note} with {task.n_muscles} muscles; {total} env steps in all{rounded}, "
+                 f"{done_steps} done")
         if "baselines" not in self.state:  # the passive and random policies under this run's task settings
+            t0 = time.perf_counter()
             self.state["baselines"] = evaluate_baselines(self.envs.eval_task(), cfg.eval.episodes,
                                                          EVAL_SEED + 1000 * cfg.seed)
-            b = self.state["baselines"]
+            b, dt = self.state["baselines"], time.perf_counter() - t0
             self.say(f"baselines (same evaluation episodes): passive return {b['passive']['return_mean']:.2f}, "
                      f"length {b['passive']['length_mean']:.0f}; random return {b['random']['return_mean']:.2f}, "
                      f"length {b['random']['length_mean']:.0f}")
+            n = sum(sum(x["lengths"]) for x in b.values())
+            if n > 0 and dt > 0:  # a lower bound from the task's own rate: SAC's updates come on top
+                workers = min(cfg.n_envs, os.cpu_count() or 1)
+                seconds = (total - done_steps) / (n / dt * workers)
+                self.say(f"the task steps at {n / dt:.0f} env steps/s here (one process, the baselines' episodes): "
+                         f"the {total - done_steps} steps left need at least {duration(seconds)} on {workers} worker(s), "
+                         "more with SAC's updates (each evaluation below gives the measured rate)")
         self.save_state()
         try:
             for key, stage, offset in steps:
