@@ -252,3 +252,18 @@ def test_step_phases_name_the_steps_methods(walk_ms):
     assert totals["reward"] > 0.0 and "tracking_errors" not in vars(base)  # timed once, then uncovered
     with pytest.raises(RuntimeError, match="STEP_PHASES"), _timed(base, "_no_such_method", totals, "x"):
         pass
+
+
+def test_mujoco_warnings_go_to_the_logger_not_the_working_directory(walk_ms, tmp_path, monkeypatch, caplog):
+    import logging
+
+    import mujoco
+
+    monkeypatch.chdir(tmp_path)
+    base = walk_ms.unwrapped
+    data = mujoco.MjData(base.model)
+    data.qvel[:] = np.inf
+    with caplog.at_level(logging.DEBUG, logger="mshuman.mujoco"):
+        mujoco.mj_step(base.model, data)
+    assert any("Nan, Inf or huge value" in r.getMessage() for r in caplog.records)
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()

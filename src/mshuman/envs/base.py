@@ -15,6 +15,7 @@ fills the observation buffer.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +39,16 @@ _SLIDE, _HINGE = int(mujoco.mjtJoint.mjJNT_SLIDE), int(mujoco.mjtJoint.mjJNT_HIN
 _BAD_STATE_WARNINGS = np.array([int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQVEL),
                                 int(mujoco.mjtWarning.mjWARN_BADQACC)])
 LOCK_PREFIX = "mshuman_lock_"
+MUJOCO_LOGGER = logging.getLogger("mshuman.mujoco")
+
+
+def route_mujoco_warnings() -> None:
+    """Send MuJoCo's warnings to the ``mshuman.mujoco`` logger (DEBUG) instead of ``MUJOCO_LOG.TXT`` in the
+    working directory and the terminal: the tasks detect and report an unstable state themselves
+    (``info["diverged"]``), and a long run's diverged episodes would otherwise grow that file without end.
+    A handler the user installed (``mujoco.set_mju_user_warning``) is left in place."""
+    if mujoco.get_mju_user_warning() is None:
+        mujoco.set_mju_user_warning(lambda message: MUJOCO_LOGGER.debug("MuJoCo warning: %s", message))
 
 
 class InvalidActionError(MshumanError, ValueError):
@@ -241,6 +252,7 @@ class MuscleEnv(gym.Env):
                  model_dir: str | Path | None = None, reference=None, config=None,
                  render_mode: str | None = None, **overrides: Any):
         self.config = make_config(self.config_class, config, overrides)
+        route_mujoco_warnings()
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise MshumanError(f"render_mode {render_mode!r} is not supported; use one of {self.metadata['render_modes']}")
         self.render_mode = render_mode
