@@ -18,6 +18,7 @@ from pathlib import Path, PurePosixPath
 
 from mshuman import paths
 from mshuman.errors import MshumanError
+from mshuman.io import atomic_path
 
 MS_HUMAN_700_URL = "https://github.com/LNSGroup/MS-Human-700/archive/refs/heads/main.tar.gz"
 WALKING_GAIT_URL = "https://raw.githubusercontent.com/LNSGroup/msgym/main/msgym/motion_data/walking_gait.npz"
@@ -28,9 +29,8 @@ REQUIRED_FILE = "MS-Human-700.xml"
 def fetch(url: str, dest: Path, progress=None, timeout: float = 60.0) -> Path:
     """Download ``url`` to ``dest`` through a temporary file in the same directory."""
     dest.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=dest.parent, prefix=".download-")
     try:
-        with urllib.request.urlopen(url, timeout=timeout) as resp, os.fdopen(fd, "wb") as out:
+        with atomic_path(dest) as tmp, urllib.request.urlopen(url, timeout=timeout) as resp, open(tmp, "wb") as out:
             total = int(resp.headers.get("Content-Length") or 0)
             done = 0
             while chunk := resp.read(1 << 20):
@@ -38,9 +38,7 @@ def fetch(url: str, dest: Path, progress=None, timeout: float = 60.0) -> Path:
                 done += len(chunk)
                 if progress:
                     progress(done, total)
-        os.replace(tmp, dest)
     except Exception as exc:
-        Path(tmp).unlink(missing_ok=True)
         if isinstance(exc, MshumanError):
             raise
         raise MshumanError(f"download of {url} failed: {exc}; use --url for a mirror or a local file:// URL") from exc

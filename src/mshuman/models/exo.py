@@ -34,10 +34,9 @@ import mujoco
 import numpy as np
 
 from mshuman.errors import MshumanError
-from mshuman.models.profile import Profile
+from mshuman.models.profile import SIDES, Profile
 from mshuman.models.geometry import geom_extent
 
-SIDES = ("r", "l")
 # exo joint -> the canonical human joint it is aligned with (a profile's ``joint_names`` gives the model's name)
 EXO_JOINTS: dict[str, str] = {
     f"exo_{exo}_{s}": f"{human}_{s}"

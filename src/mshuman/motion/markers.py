@@ -31,7 +31,7 @@ import numpy as np
 from mshuman.errors import MshumanError
 from mshuman.motion.kinematics import body_frame
 
-SIDES = {"r": ("R", -1.0), "l": ("L", 1.0)}  # marker prefix, lateral sign in the walking frame (y is left)
+MARKER_SIDES = {"r": ("R", -1.0), "l": ("L", 1.0)}  # marker prefix, lateral sign in the walking frame (y is left)
 
 # Landmark rules, per side, in the walking frame at the neutral pose (x forward, y lateral-positive on that
 # side, z up), metres. anchor: joint centre the marker is placed from ("mid_hip": the hips' midpoint,
@@ -223,7 +223,7 @@ def derive_marker_set(model: mujoco.MjModel, profile=None, name: str = "") -> Ma
 
     markers: dict[str, tuple[str, np.ndarray]] = {}
     mid_hip = 0.5 * (anchor("hip_flexion", "r") + anchor("hip_flexion", "l"))
-    for side, (prefix, lateral) in SIDES.items():
+    for side, (prefix, lateral) in MARKER_SIDES.items():
         for key, rule in LANDMARKS.items():
             base = mid_hip if rule["anchor"] == "mid_hip" else anchor(rule["anchor"], side)
             if "along" in rule:
