@@ -59,3 +59,14 @@ def test_a_damaged_checkpoint_pointer_is_an_error_not_a_fresh_start(tmp_path):
     with pytest.raises(MshumanError, match="holds a list where a dict belongs"):
         run.latest_checkpoint("collect")
     run.unlock()
+
+
+def test_a_truncated_policy_file_is_one_message(tmp_path):
+    from mshuman.training.sac import load_sac
+
+    bad = tmp_path / "model.zip"
+    bad.write_bytes(b"PK\x03\x04 not really a zip")
+    with pytest.raises(MshumanError, match=r"cannot load the policy .*model.zip: .*damaged"):
+        load_sac(bad)
+    with pytest.raises(MshumanError, match="no such model file"):
+        load_sac(tmp_path / "absent.zip")

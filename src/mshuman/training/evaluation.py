@@ -344,9 +344,9 @@ def task_settings(config, items: list[str]):
 
 
 def _load_sac(path: Path, device: str = "cpu"):
-    from mshuman.training.sac import TimedSAC
+    from mshuman.training.sac import load_sac
 
-    return TimedSAC.load(str(path), device=device)
+    return load_sac(path, device=device)
 
 
 def evaluate_run(run_dir: str | Path, episodes: int = 5, seed: int = 0, video: str | Path | None = None,

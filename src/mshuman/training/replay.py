@@ -16,6 +16,7 @@ at the next save, once a checkpoint that holds the snapshot exists: a kill at an
 from __future__ import annotations
 
 import json
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -103,7 +104,7 @@ class ReplayStore:
                     for name in FIELDS:
                         if name in data.files and getattr(buffer, name, None) is not None:
                             getattr(buffer, name)[pos] = data[name]
-            except (OSError, ValueError, KeyError) as exc:
+            except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
                 raise MshumanError(f"cannot read the replay-buffer file {path}: {exc}; the checkpoint is damaged — "
                                    "retrain the stage") from exc
         buffer.pos, buffer.full = files[-1]["pos"], files[-1]["full"]

@@ -48,6 +48,7 @@ from mshuman.training.sac import (
     TimedSAC,
     learning_rate,
     load_normalizer,
+    load_sac,
     next_multiple,
     save_normalizer,
     wrap_normalizer,
@@ -276,7 +277,7 @@ class _Trainer:
         normalize = vec.normalize_obs if cfg.normalize_obs else (lambda o: o)
         if ckpt is not None:
             cstate = read_json(ckpt / "state.json", dict)
-            model = TimedSAC.load(str(ckpt / "model.zip"), env=vec, device=cfg.device)
+            model = load_sac(ckpt / "model.zip", env=vec, device=cfg.device)
             replay_seq = cstate.get("replay_seq")
             if replay_seq is None:  # a checkpoint of an earlier version: the whole buffer pickled by SB3
                 model.load_replay_buffer(str(ckpt / "replay_buffer.pkl"))
@@ -401,7 +402,7 @@ class _Trainer:
         first = self.method.stages[0]
         t = time.perf_counter()
         env = load_representation(self.envs.eval_task(), self.representation_dir(first))
-        sac = TimedSAC.load(str(run.stage_dir(first.name) / "model.zip"), device=cfg.device)
+        sac = load_sac(run.stage_dir(first.name) / "model.zip", device=cfg.device)
         normalize = load_normalizer(run.stage_dir(first.name))
         rec = record_activations(env, lambda o, det: sac.predict(normalize(o), deterministic=det)[0], cfg.record.steps,
                                  cfg.record.deterministic, cfg.record.percentile, seed=RECORD_SEED + 1000 * cfg.seed)

@@ -42,7 +42,12 @@ def wrap_normalizer(vec, config, saved_dir: Path | None = None):
     from stable_baselines3.common.vec_env import VecNormalize
 
     if saved_dir is not None and (saved_dir / NORMALIZER_FILE).is_file():
-        return VecNormalize.load(str(saved_dir / NORMALIZER_FILE), vec)
+        path = saved_dir / NORMALIZER_FILE
+        try:
+            return VecNormalize.load(str(path), vec)
+        except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ValueError) as exc:
+            raise MshumanError(f"cannot read the observation normalisation {path}: {exc}; the file is damaged — "
+                               "restore it from a copy or retrain the stage") from exc
     return VecNormalize(vec, norm_obs=True, norm_reward=False, clip_obs=float(config.normalize_clip),
                         gamma=float(config.sac.gamma))
 
@@ -69,6 +74,21 @@ def load_normalizer(directory: Path) -> Callable[[np.ndarray], np.ndarray]:
     except (OSError, pickle.UnpicklingError, EOFError, AttributeError) as exc:
         raise MshumanError(f"cannot read the observation normalisation {path}: {exc}; the file is damaged — resume "
                            "from an earlier checkpoint or retrain the stage") from exc
+
+
+def load_sac(path: str | Path, **kwargs) -> TimedSAC:
+    """``TimedSAC.load(path, **kwargs)``; a damaged or foreign file is one :class:`MshumanError` naming it."""
+    import zipfile
+
+    path = Path(path)
+    if not path.is_file():
+        raise MshumanError(f"{path}: no such model file; give a run directory of `mshuman train`")
+    try:
+        return TimedSAC.load(str(path), **kwargs)
+    except (zipfile.BadZipFile, OSError, EOFError, KeyError, ValueError, RuntimeError, pickle.UnpicklingError) as exc:
+        raise MshumanError(f"cannot load the policy {path}: {type(exc).__name__}: {exc}; the file is damaged or not "
+                           "an SB3 SAC model — restore it from a copy, use the stage's best/ or an earlier "
+                           "checkpoint, or retrain the stage") from exc
 
 
 class TimedSAC(SAC):
