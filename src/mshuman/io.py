@@ -91,21 +91,34 @@ def read_json(path: str | Path, expect: type | tuple = (dict, list), *, hint: st
 
 
 def read_npz(path: str | Path, members: tuple[str, ...] = (), *, hint: str = DAMAGED_HINT) -> dict[str, np.ndarray]:
-    """Every array of the ``.npz`` at ``path`` (loaded, checked by the zip's CRCs), which must hold
-    ``members``; else :class:`MshumanError` naming the file, what is wrong and ``hint``."""
+    """Every array of the ``.npz`` at ``path`` (loaded, checked by the zip's CRCs; members pickled as Python
+    objects are left out), which must hold ``members``; else :class:`MshumanError` naming the file, what is
+    wrong and ``hint``."""
     import zipfile
 
     from mshuman.errors import MshumanError
 
     path = Path(path)
+    if path.is_file() and not zipfile.is_zipfile(path):
+        raise MshumanError(f"{path}: not a .npz file (no zip archive: empty, cut short or another format); {hint}")
+    arrays, objects = {}, []
     try:
         with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
+            for k in z.files:
+                try:
+                    arrays[k] = z[k]
+                except ValueError as exc:  # a pickled Python object: never loaded (no code runs from a file)
+                    if "allow_pickle" not in str(exc):
+                        raise
+                    objects.append(k)
     except FileNotFoundError:
         raise MshumanError(f"{path}: no such file; {hint}") from None
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         raise MshumanError(f"{path}: not a readable .npz ({exc}); {hint}") from None
     missing = [m for m in members if m not in arrays]
     if missing:
-        raise MshumanError(f"{path}: missing arrays {missing}; {hint}")
+        pickled = [m for m in missing if m in objects]
+        raise MshumanError(f"{path}: missing arrays {missing}"
+                           + (f" ({pickled} are stored as Python objects, which are not loaded)" if pickled else "")
+                           + f"; {hint}")
     return arrays

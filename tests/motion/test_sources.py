@@ -89,3 +89,28 @@ def test_all_sources_give_one_type(tmp_path, ms_human, walking_gait_file):
         ms_human.model.joint("knee_angle_r").id]], atol=np.radians(1.0))
     with pytest.raises(MshumanError, match="need a model"):
         load_reference(trc)
+
+
+@pytest.mark.parametrize("damage", ["nan", "inf", "rate0", "rate-", "empty", "garbage"])
+def test_bad_reference_files_are_one_message(myofullbody, tmp_path, damage):
+    good = sources.save_npz(parametric_gait(speed=1.2, leg_length=0.9), tmp_path / "g.npz")
+    arrays = dict(np.load(good))
+    path = tmp_path / f"{damage}.npz"
+    if damage in ("nan", "inf"):
+        arrays["coords"] = arrays["coords"].copy()
+        arrays["coords"][3, 0] = np.nan if damage == "nan" else np.inf
+        message = "hold NaN or infinite values"
+    elif damage.startswith("rate"):
+        arrays.pop("time", None)
+        arrays["framerate"] = np.array(0.0 if damage == "rate0" else -100.0)
+        message = "must be a finite number of frames per second > 0"
+    if damage == "empty":
+        path.write_bytes(b"")
+        message = "not a .npz file"
+    elif damage == "garbage":
+        path.write_bytes(b"hello world")
+        message = "not a .npz file"
+    else:
+        np.savez(path, **arrays)
+    with pytest.raises(MshumanError, match=message):
+        load_reference(path, myofullbody)

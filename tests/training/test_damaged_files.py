@@ -24,7 +24,7 @@ def test_a_truncated_latent_is_refused_by_name(tmp_path):
     assert LatentModel.load(path).dim == 2
     npz = path / "pca_ica.npz"
     npz.write_bytes(npz.read_bytes()[: npz.stat().st_size // 2])
-    with pytest.raises(MshumanError, match=r"pca_ica.npz: not a readable .npz .*latent model is damaged"):
+    with pytest.raises(MshumanError, match=r"pca_ica.npz: not a (readable )?.npz.*latent model is damaged"):
         LatentModel.load(path)
 
 

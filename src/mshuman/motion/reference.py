@@ -62,7 +62,22 @@ class Reference:
         lengths = {len(np.asarray(v)) for v in self.coords.values()}
         if len(lengths) > 1:
             raise MshumanError(f"reference {self.source}: coordinates have different lengths {sorted(lengths)}")
-        self.coords = {k: np.asarray(v, dtype=float) for k, v in self.coords.items()}
+        try:
+            self.coords = {k: np.asarray(v, dtype=float) for k, v in self.coords.items()}
+        except (TypeError, ValueError) as exc:
+            raise MshumanError(f"reference {self.source}: coordinates are not numbers ({exc})") from None
+        rate = self.framerate
+        if isinstance(rate, bool) or not isinstance(rate, (int, float, np.number)) or not np.isfinite(rate) or rate <= 0:
+            raise MshumanError(f"reference {self.source}: framerate {rate!r} must be a finite number of frames per "
+                               "second > 0")
+        bad = sorted(k for k, v in self.coords.items() if not np.all(np.isfinite(v)))
+        if bad:
+            raise MshumanError(f"reference {self.source}: coordinates {bad[:5]}{' ...' if len(bad) > 5 else ''} hold "
+                               "NaN or infinite values; fill the gaps (interpolate) before using it")
+        for name in ("root_pos", "root_quat"):
+            value = getattr(self, name)
+            if value is not None and not np.all(np.isfinite(value)):
+                raise MshumanError(f"reference {self.source}: {name} holds NaN or infinite values")
         if self.cyclic and self.period is None:
             self.period = self.n_frames / self.framerate
 

@@ -35,6 +35,7 @@ import mujoco
 import numpy as np
 
 from mshuman.errors import MshumanError
+from mshuman.io import read_npz as read_arrays
 from mshuman.motion.kinematics import body_frame
 from mshuman.motion.markers import MarkerData
 from mshuman.motion.reference import SCALAR_JOINT_TYPES, Reference
@@ -223,33 +224,36 @@ def read_npz(path: str | Path, model: mujoco.MjModel | None = None, profile=None
     """A named-joint NPZ file (format in the module docstring) as a :class:`Reference`; names are checked
     as in :func:`read_csv` (the file's ``model`` array names the model it was made for)."""
     path = Path(path)
-    with np.load(path, allow_pickle=False) as z:
-        files = set(z.files)
-        missing = {"joint_names", "coords"} - files
-        if missing:
-            raise MshumanError(f"{path}: not a named-joint reference (missing {', '.join(sorted(missing))}; "
-                               f"a qpos cycle has 'qpos_traj')")
-        names = [str(n) for n in z["joint_names"]]
-        values = np.asarray(z["coords"], dtype=float)
-        if values.ndim != 2 or values.shape[1] != len(names):
-            raise MshumanError(f"{path}: coords has shape {values.shape}, expected (T, {len(names)})")
-        if "time" in files:
-            time = np.asarray(z["time"], dtype=float)
-        elif "framerate" in files:
-            time = np.arange(len(values)) / float(z["framerate"])
-        else:
-            raise MshumanError(f"{path}: needs 'framerate' (Hz) or 'time' (s)")
-        file_units = normalise_units(str(z["units"]), str(path)) if "units" in files else "radians"
-        meta = {k: float(z[k]) for k in META_FLOATS if k in files}
-        if "marker_rms" in files:
-            meta["marker_rms"] = np.asarray(z["marker_rms"], dtype=float)
-        if cyclic is None:
-            cyclic = bool(z["cyclic"]) if "cyclic" in files else False
-        root_pos = np.asarray(z["root_pos"], dtype=float) if "root_pos" in files else None
-        root_quat = np.asarray(z["root_quat"], dtype=float) if "root_quat" in files else None
-        forward = str(z["forward"]) if "forward" in files and str(z["forward"]) else None
-        file_model = str(z["model"]) if "model" in files else None
-        linear = {str(n) for n in z["linear"]} if "linear" in files else None
+    z = read_arrays(path, hint=REFERENCE_HINT)
+    files = set(z)
+    missing = {"joint_names", "coords"} - files
+    if missing:
+        raise MshumanError(f"{path}: not a named-joint reference (missing {', '.join(sorted(missing))}; "
+                           f"a qpos cycle has 'qpos_traj')")
+    names = [str(n) for n in z["joint_names"]]
+    values = np.asarray(z["coords"], dtype=float)
+    if values.ndim != 2 or values.shape[1] != len(names):
+        raise MshumanError(f"{path}: coords has shape {values.shape}, expected (T, {len(names)})")
+    if "time" in files:
+        time = np.asarray(z["time"], dtype=float)
+    elif "framerate" in files:
+        rate = float(z["framerate"])
+        if not np.isfinite(rate) or rate <= 0:
+            raise MshumanError(f"{path}: framerate {rate:g} must be a finite number of frames per second > 0")
+        time = np.arange(len(values)) / rate
+    else:
+        raise MshumanError(f"{path}: needs 'framerate' (Hz) or 'time' (s)")
+    file_units = normalise_units(str(z["units"]), str(path)) if "units" in files else "radians"
+    meta = {k: float(z[k]) for k in META_FLOATS if k in files}
+    if "marker_rms" in files:
+        meta["marker_rms"] = np.asarray(z["marker_rms"], dtype=float)
+    if cyclic is None:
+        cyclic = bool(z["cyclic"]) if "cyclic" in files else False
+    root_pos = np.asarray(z["root_pos"], dtype=float) if "root_pos" in files else None
+    root_quat = np.asarray(z["root_quat"], dtype=float) if "root_quat" in files else None
+    forward = str(z["forward"]) if "forward" in files and str(z["forward"]) else None
+    file_model = str(z["model"]) if "model" in files else None
+    linear = {str(n) for n in z["linear"]} if "linear" in files else None
     units = normalise_units(units, "units option") or file_units
     return _build(path, time, dict(zip(names, values.T)), model, profile, units, cyclic, meta,
                   root_pos=root_pos, root_quat=root_quat, forward=forward, file_model=file_model,
@@ -420,8 +424,7 @@ def load_reference(path: str | Path, loaded=None, *, units: str | None = None, c
     target = loaded.name if loaded is not None else None
     suffix = path.suffix.lower()
     if suffix == ".npz":
-        with np.load(path, allow_pickle=False) as z:
-            is_cycle = "qpos_traj" in z.files
+        is_cycle = "qpos_traj" in read_arrays(path, hint=REFERENCE_HINT)
         if is_cycle:
             return shared_cycle(loaded, path)
         return read_npz(path, model, profile, units=units, cyclic=cyclic, target_model=target)
@@ -443,6 +446,7 @@ def load_reference(path: str | Path, loaded=None, *, units: str | None = None, c
 
 # ---- the MS-Human-700 walking cycle (qpos_traj in MS-Human-700.xml's layout) --------------------------
 WALKING_CYCLE = "ms_human_700_walking_gait.npz"
+REFERENCE_HINT = "check the reference file (the formats: docs/motion.md)"
 MS_HUMAN_FILE = "MS-Human-700.xml"
 
 
@@ -456,13 +460,10 @@ def load_qpos_cycle(path: str | Path, model: mujoco.MjModel, forward: str = "pel
     path = Path(path)
     if not path.is_file():
         raise MshumanError(f"motion file {path} not found; `mshuman models download ms-human-700` fetches it")
-    with np.load(path, allow_pickle=False) as z:
-        missing = {"qpos_traj", "framerate"} - set(z.files)
-        if missing:
-            raise MshumanError(f"{path}: missing arrays {sorted(missing)}")
-        q = z["qpos_traj"]
-        meta = {k: float(z[k]) for k in ("velocity", "period", "stride") if k in z.files}
-        rate = float(z["framerate"])
+    z = read_arrays(path, ("qpos_traj", "framerate"), hint=REFERENCE_HINT)
+    q = z["qpos_traj"]
+    meta = {k: float(z[k]) for k in ("velocity", "period", "stride") if k in z}
+    rate = float(z["framerate"])
     if q.ndim != 2 or q.shape[1] != model.nq:
         raise MshumanError(f"{path}: qpos_traj has shape {q.shape}, the model has nq = {model.nq}")
     coords, linear = {}, []
