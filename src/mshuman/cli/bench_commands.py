@@ -1,4 +1,5 @@
-"""``mshuman bench``: performance figures in one run (JSON with stable keys)."""
+"""``mshuman bench``: performance figures in one run (JSON with stable keys); ``mshuman check-task``: where a
+task's optimum lies (the reference played through the task's reward, beside the passive and random baselines)."""
 
 from __future__ import annotations
 
@@ -18,6 +19,17 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true", help="print the JSON report")
     p.add_argument("--out", default=None, help="also write the JSON report to this file")
     p.set_defaults(func=cmd_bench)
+
+    c = sub.add_parser("check-task", help="reference playback reward, bandage forces / penetration, passive and "
+                       "random returns: is the task's optimum walking?")
+    c.add_argument("task", metavar="TASK", help="walk, exo or prosthetic (mshuman.envs.TASKS)")
+    c.add_argument("--model", default=None, help="model name (default: ms-human-700 when present, else myofullbody)")
+    c.add_argument("--model-dir", default=None, metavar="DIR", help="directory holding MS-Human-700.xml")
+    c.add_argument("--episodes", type=int, default=3, help="episodes of each baseline (default 3; 0 skips them)")
+    c.add_argument("--seed", type=int, default=0, help="seed of the first baseline episode (default 0)")
+    c.add_argument("--cycles", type=float, default=1.0, help="reference cycles played back (default 1)")
+    c.add_argument("--json", action="store_true", help="print the report as JSON")
+    c.set_defaults(func=cmd_check_task)
 
 
 def cmd_bench(args) -> int:
@@ -44,4 +56,13 @@ def cmd_bench(args) -> int:
             print(f"  training, {rt['n_envs']} workers, 1 update / {rt['env_steps_per_update']} env steps: "
                   f"{rt['training_env_steps_per_s']:.0f} env steps/s = {rt['training_to_envs_ratio']:.2f} x "
                   f"{rt['n_envs']} x one env's {rt['single_env_steps_per_s']:.0f} steps/s")
+    return 0
+
+
+def cmd_check_task(args) -> int:
+    from mshuman.bench.tasks import check_task, format_report
+
+    report = check_task(args.task, model=args.model, model_dir=args.model_dir, episodes=args.episodes,
+                        seed=args.seed, cycles=args.cycles)
+    print(json.dumps(report, indent=2) if args.json else format_report(report))
     return 0
