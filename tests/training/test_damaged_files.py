@@ -70,3 +70,21 @@ def test_a_truncated_policy_file_is_one_message(tmp_path):
         load_sac(bad)
     with pytest.raises(MshumanError, match="no such model file"):
         load_sac(tmp_path / "absent.zip")
+
+
+def test_a_checkpoint_that_does_not_read_back_is_refused(tmp_path):
+    import zipfile
+
+    from mshuman.training.rundir import verify_checkpoint
+
+    d = tmp_path / "step_000000000064"
+    d.mkdir()
+    with zipfile.ZipFile(d / "model.zip", "w") as z:
+        z.writestr("policy.pth", b"weights" * 100)
+    write_json_atomic(d / "state.json", {"step": 64})
+    verify_checkpoint(d)  # whole: passes
+    data = bytearray((d / "model.zip").read_bytes())
+    data[40] ^= 0xFF  # flip a byte of the stored member
+    (d / "model.zip").write_bytes(bytes(data))
+    with pytest.raises(MshumanError, match="previous checkpoint is kept"):
+        verify_checkpoint(d)

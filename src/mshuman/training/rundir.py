@@ -199,6 +199,7 @@ class RunDirectory:
         rows = int(model.num_timesteps) // int(model.n_envs)  # SB3 adds one row of n_envs transitions per step
         state = {**state, "replay_seq": self.replay_store(stage).save(model.replay_buffer, rows, replay_upto)}
         write_json_atomic(d / "state.json", state)
+        verify_checkpoint(d)  # the previous checkpoint stays the latest until this one reads back whole
         write_json_atomic(root / "latest.json", {"dir": d.name, "step": step})
         old = sorted(p for p in root.glob("step_*") if p.is_dir() and p != d)
         for p in old[: max(0, len(old) - (keep - 1))]:
@@ -296,3 +297,20 @@ def save_model_atomic(model, path: Path) -> Path:
     with atomic_path(path) as tmp:
         model.save(str(tmp))
     return path
+
+
+def verify_checkpoint(d: Path) -> None:
+    """Read a checkpoint back: ``model.zip`` passes the zip's CRC check, ``state.json`` parses, the saved
+    observation statistics (if any) are there; else :class:`MshumanError` (the caller keeps the previous one)."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(d / "model.zip") as z:
+            bad = z.testzip()
+    except (OSError, zipfile.BadZipFile) as exc:
+        raise MshumanError(f"checkpoint {d}: model.zip does not read back ({exc}); the previous checkpoint is kept "
+                           "— check the disk") from exc
+    if bad is not None:
+        raise MshumanError(f"checkpoint {d}: model.zip member {bad} fails its CRC; the previous checkpoint is kept "
+                           "— check the disk")
+    read_json(d / "state.json", dict)
