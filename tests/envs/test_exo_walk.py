@@ -15,9 +15,12 @@ def test_check_env(fixture, request):
 
 def test_layout_and_joint_groups(exo_ms):
     u = exo_ms.unwrapped
-    assert u.n_muscles == 700 and u.model.nu == 706  # the six exo motors are not actions
-    assert exo_ms.observation_space.shape == (3140 + 4 * 6 + 4,)  # + the exo joints in q, q̇ and their targets
-    assert u.obs_normaliser.layout["bandage_elongation"] == slice(3164, 3168)
+    n = len(u.exo_joint_names)  # per leg hip flexion, ab/adduction (and the passive rotation), knee, ankle
+    assert n == len(exo.EXO_MOTORS) + sum(j in u.exo_joint_names for j in exo.EXO_PASSIVE_JOINTS)
+    assert u.pid_joint_names == list(exo.EXO_MOTORS.values()) and len(exo.EXO_MOTORS) == 8
+    assert u.n_muscles == 700 and u.model.nu == 708  # the eight exo motors are not actions
+    assert exo_ms.observation_space.shape == (3140 + 4 * n + 4,)  # + the exo joints in q, q̇ and their targets
+    assert u.obs_normaliser.layout["bandage_elongation"] == slice(3140 + 4 * n, 3144 + 4 * n)
     q = u.reference.qpos(0.3)
     assert not np.any(q[u._exo_q] == q[u._hum_q])  # the raw reference leaves the exo joints at zero ...
     exo_ms.reset(options={"phase": 0.4})

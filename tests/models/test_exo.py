@@ -18,8 +18,24 @@ from mshuman.models.profile import muscle_ids
 from mshuman.models.simulate import warnings_raised
 
 DESIGN = ExoDesign()
-KP = np.array([400.0, 300.0, 150.0] * 2)  # N m/rad, hip knee ankle, right then left (EXO_JOINTS order)
-KD = np.array([20.0, 15.0, 5.0] * 2)  # N m s/rad
+_KP = {"hip": 400.0, "hip_adduction": 400.0, "knee": 300.0, "ankle": 150.0}  # N m/rad
+_KD = {"hip": 20.0, "hip_adduction": 20.0, "knee": 15.0, "ankle": 5.0}  # N m s/rad
+
+
+def role(joint: str) -> str:
+    """exo_hip_adduction_r -> hip_adduction"""
+    return joint[4:-2]
+
+
+def per_joint(names, values: dict, default: float = 0.0) -> np.ndarray:
+    """An array over the exo joints ``names`` from a dict role -> value (right side; ``values_l`` mirrored
+    by the caller when needed)."""
+    return np.array([values.get(role(n), default) for n in names], dtype=float)
+
+
+def gains(ix):
+    names = [ix.names[i] for i in ix.actuated]
+    return per_joint(names, _KP), per_joint(names, _KD)
 
 
 @pytest.fixture(scope="module")
@@ -99,9 +115,16 @@ def test_exo_bodies_motors_bandages(exo_ms, ms_human):
     assert exo_mass == pytest.approx(DESIGN.mass_pelvis + 2 * legs)
     assert exo_mass == pytest.approx(10.3)
     # motors come after every muscle: the muscles keep actuator ids 0..699
-    assert m.nu == base.nu + 6
+    assert m.nu == base.nu + len(EXO_MOTORS)
+    assert len(EXO_MOTORS) == 8  # per leg: hip flexion, hip ab/adduction, knee, ankle (as MARCH)
+    ix = exo_indices(m, exo_ms.profile)
+    assert [ix.names[i] for i in ix.actuated] == list(EXO_MOTORS.values())
+    for s in "rl":  # the hip ab/adduction: a motor on a hinge between the belt and the thigh
+        j = name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"exo_hip_adduction_{s}")
+        assert m.body(m.jnt_bodyid[j]).name == f"exo_thigh_{s}" and EXO_MOTORS[f"exo_motor_hip_adduction_{s}"]
     np.testing.assert_array_equal(muscle_ids(m), np.arange(base.nu))
-    limits = {"hip": DESIGN.hip_torque, "knee": DESIGN.knee_torque, "ankle": DESIGN.ankle_torque}
+    limits = {"hip": DESIGN.hip_torque, "hip_adduction": DESIGN.hip_adduction_torque, "knee": DESIGN.knee_torque,
+              "ankle": DESIGN.ankle_torque}
     for k, (motor, joint) in enumerate(EXO_MOTORS.items()):
         a = name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, motor)
         assert a == base.nu + k
@@ -110,7 +133,7 @@ def test_exo_bodies_motors_bandages(exo_ms, ms_human):
         assert m.actuator_dyntype[a] == mujoco.mjtDyn.mjDYN_NONE
         assert m.actuator_gear[a, 0] == 1 and m.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT
         assert m.actuator_trnid[a, 0] == name2id(m, mujoco.mjtObj.mjOBJ_JOINT, joint)
-        np.testing.assert_allclose(m.actuator_ctrlrange[a], [-limits[joint.split("_")[1]], limits[joint.split("_")[1]]])
+        np.testing.assert_allclose(m.actuator_ctrlrange[a], [-limits[role(joint)], limits[role(joint)]])
     # bandages: a stiff spring-damper between a site on the bone and one on the exo cuff, rest length 0
     ids = bandage_ids(m)
     np.testing.assert_allclose(m.tendon_stiffness[ids], DESIGN.bandage_stiffness)
@@ -146,15 +169,19 @@ def test_exo_hinges_aligned_with_human_joints(exo_model):
     m, profile = exo_model.model, exo_model.profile
     d = mujoco.MjData(m)
     mujoco.mj_kinematics(m, d)
-    for exo, human in EXO_JOINTS.items():
+    ix = exo_indices(m, profile)
+    for exo in ix.names:
+        human = EXO_JOINTS[exo]
         je = name2id(m, mujoco.mjtObj.mjOBJ_JOINT, exo)
         jh = name2id(m, mujoco.mjtObj.mjOBJ_JOINT, profile.joint_names[human])
         np.testing.assert_allclose(d.xaxis[je], d.xaxis[jh], atol=1e-9)
         np.testing.assert_allclose(d.xanchor[je], d.xanchor[jh], atol=1e-9)
         np.testing.assert_allclose(m.jnt_range[je], m.jnt_range[jh])
-    ix = exo_indices(m, profile)
-    d = co_moving_state(m, ix, np.array([0.6, 0.0, -0.3, -0.3, 0.0, 0.2]))
-    for exo, human in EXO_JOINTS.items():
+    angles = {"r": {"hip": 0.6, "hip_adduction": -0.1, "hip_rotation": -0.4, "knee": 0.0, "ankle": -0.3},
+              "l": {"hip": -0.3, "hip_adduction": 0.05, "hip_rotation": 0.2, "knee": 0.0, "ankle": 0.2}}
+    d = co_moving_state(m, ix, np.array([angles[n[-1]][role(n)] for n in ix.names]))
+    for exo in ix.names:
+        human = EXO_JOINTS[exo]
         if "knee" in exo:
             continue
         je = name2id(m, mujoco.mjtObj.mjOBJ_JOINT, exo)
@@ -167,14 +194,17 @@ def test_exo_hinges_aligned_with_human_joints(exo_model):
 def test_bandage_forces_near_zero_when_human_moves_with_exo(exo_model):
     """Human and exo at the same joint angles: the thigh bandages are exactly at rest; the shank bandages
     stretch only by the knee misalignment (the human knee translates and rotates with knee_angle, a single
-    exo hinge cannot), which depends on the knee angle alone and stays below 1 cm."""
+    exo hinge cannot), which depends on the knee angle alone and stays below 1 cm. The hip's three hinges
+    (flexion, ab/adduction, rotation) are copied, so the hip angles leave the thigh bandages at rest."""
     m = exo_model.model
     ix = exo_indices(m, exo_model.profile)
     knees = np.array([0.0, 0.2, 0.4, 0.6, 0.8, 1.0])
+    hips = [(-0.3, 0.0, 0.0), (0.0, -0.15, -0.5), (0.5, 0.1, 0.3)]  # flexion, ab/adduction, rotation
     shank = np.zeros((len(knees), 9))
     for a, knee in enumerate(knees):
-        for c, (hip, ankle) in enumerate((h, an) for h in (-0.3, 0.0, 0.5) for an in (-0.3, 0.0, 0.2)):
-            d = co_moving_state(m, ix, np.array([hip, knee, ankle, hip, knee, ankle]))
+        for c, ((hf, ha, hr), ankle) in enumerate((h, an) for h in hips for an in (-0.3, 0.0, 0.2)):
+            pose = {"hip": hf, "hip_adduction": ha, "hip_rotation": hr, "knee": knee, "ankle": ankle}
+            d = co_moving_state(m, ix, per_joint(ix.names, pose))
             f = bandage_forces(m, d, ix.bandages)
             assert np.abs(f[[0, 2]]).max() < 1e-6  # thigh: N
             np.testing.assert_allclose(f, m.tendon_stiffness[ix.bandages] * bandage_elongations(m, d, ix.bandages))
@@ -197,15 +227,21 @@ def test_bandage_spring_law_matches_mujoco_with_passive_human(exo_ms):
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, 0)
     mujoco.mj_forward(m, d)
-    amp = np.array([0.4, 0.8, 0.2, -0.4, 0.8, -0.2])  # rad
-    offset = np.array([0.0, 0.8, 0.0, 0.0, 0.8, 0.0])
+    names = [ix.names[i] for i in ix.actuated]
+    q_pid, v_pid = ix.exo_qpos[ix.actuated], ix.exo_dof[ix.actuated]
+    kp, kd = gains(ix)
+    side = np.array([1.0 if n.endswith("_r") else -1.0 for n in names])
+    knee = np.array([role(n) == "knee" for n in names])
+    amp = per_joint(names, {"hip": 0.4, "knee": 0.8, "ankle": 0.2}) * np.where(knee, 1.0, side)  # rad
+    offset = per_joint(names, {"knee": 0.8})
+    sign = per_joint(names, {"hip": 1, "hip_adduction": 1, "knee": -1, "ankle": 1})
     samples = []
     for k in range(400):
         w = 2 * np.pi * 1.0  # 1 Hz
-        ref = offset + amp * np.sin(w * d.time) * np.array([1, -1, 1, 1, -1, 1])
-        dref = amp * w * np.cos(w * d.time) * np.array([1, -1, 1, 1, -1, 1])
+        ref = offset + amp * np.sin(w * d.time) * sign
+        dref = amp * w * np.cos(w * d.time) * sign
         d.ctrl[:] = 0.0
-        d.ctrl[ix.motors] = np.clip(KP * (ref - d.qpos[ix.exo_qpos]) + KD * (dref - d.qvel[ix.exo_dof]),
+        d.ctrl[ix.motors] = np.clip(kp * (ref - d.qpos[q_pid]) + kd * (dref - d.qvel[v_pid]),
                                     -ix.torque_limit, ix.torque_limit)
         mujoco.mj_step(m, d)
         if k % 40 == 39:
@@ -231,11 +267,13 @@ def run_holding_neutral(loaded, seconds: float) -> tuple[mujoco.MjData, float]:
     ix = exo_indices(m, loaded.profile)
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, 0)
-    hold = d.qpos[ix.exo_qpos].copy()
+    q_pid, v_pid = ix.exo_qpos[ix.actuated], ix.exo_dof[ix.actuated]
+    kp, kd = gains(ix)
+    hold = d.qpos[q_pid].copy()
     peak = 0.0
     for _ in range(round(seconds / m.opt.timestep)):
         d.ctrl[:] = 0.0
-        d.ctrl[ix.motors] = np.clip(KP * (hold - d.qpos[ix.exo_qpos]) - KD * d.qvel[ix.exo_dof],
+        d.ctrl[ix.motors] = np.clip(kp * (hold - d.qpos[q_pid]) - kd * d.qvel[v_pid],
                                     -ix.torque_limit, ix.torque_limit)
         mujoco.mj_step(m, d)
         peak = max(peak, float(np.abs(bandage_forces(m, d, ix.bandages)).max()))
@@ -252,7 +290,7 @@ def test_exo_stable_two_seconds_holding_neutral(exo_ms):
 
 def test_exo_on_myofullbody_is_stable(exo_myo, myofullbody):
     m = exo_myo.model
-    assert m.nu == myofullbody.model.nu + 6
+    assert m.nu == myofullbody.model.nu + len(EXO_MOTORS)
     np.testing.assert_array_equal(muscle_ids(m), np.arange(myofullbody.model.nu))
     d, peak = run_holding_neutral(exo_myo, 0.5)
     assert np.isfinite(d.qpos).all() and warnings_raised(d) == {}

@@ -14,6 +14,8 @@ from mshuman.errors import MshumanError
 
 
 def _joint_kind(name: str) -> str:
+    """The gain key (:class:`~mshuman.envs.config.ExoPID`) of an exo joint: hip (flexion and ab/adduction),
+    knee or ankle."""
     for kind in ("hip", "knee", "ankle"):
         if kind in name:
             return kind
@@ -78,14 +80,16 @@ class ExoWalkEnv(MuscleEnv):
         idx = exo.exo_indices(m, self.profile)
         self.bandage_names = list(exo.BANDAGES)
         self._bandage_ids = idx.bandages
-        self.exo_joint_names = list(exo.EXO_JOINTS)
+        self.exo_joint_names = list(idx.names)  # all exo joints, the passive hip rotation included
         self._exo_q, self._exo_v = idx.exo_qpos, idx.exo_dof
         self._hum_q, self._hum_v = idx.human_qpos, idx.human_dof
         self._motors = idx.motors
+        self.pid_joint_names = [idx.names[i] for i in idx.actuated]  # the motors' joints, motor order
+        self._pid_q, self._pid_v = idx.exo_qpos[idx.actuated], idx.exo_dof[idx.actuated]
         if np.any(np.isin(self._motors, self.muscle_ids)):
             raise MshumanError("an exo motor is a muscle actuator; the exo motors must be plain motors")
         pid = self.config.pid
-        kinds = [_joint_kind(n) for n in self.exo_joint_names]
+        kinds = [_joint_kind(n) for n in self.pid_joint_names]
         kp = np.array([pid.kp[k] for k in kinds], dtype=float)
         ki = np.array([pid.ki[k] for k in kinds], dtype=float)
         kd = np.array([pid.kd[k] for k in kinds], dtype=float)
@@ -136,9 +140,9 @@ class ExoWalkEnv(MuscleEnv):
         now_q = self._ref_now[0]
         next_q, next_v = self._ref_next
         limit = self.config.pid.integral_limit
-        self._integral += (now_q[self._exo_q] - d.qpos[self._exo_q]) * self.control_dt
+        self._integral += (now_q[self._pid_q] - d.qpos[self._pid_q]) * self.control_dt
         np.clip(self._integral, -limit, limit, out=self._integral)
-        d.ctrl[self._motors] = (next_q[self._exo_q] + self._kd_over_kp * next_v[self._exo_v]
+        d.ctrl[self._motors] = (next_q[self._pid_q] + self._kd_over_kp * next_v[self._pid_v]
                                 + self._ki_over_kp * self._integral)
 
     def interaction_forces(self) -> np.ndarray:

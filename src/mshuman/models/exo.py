@@ -37,14 +37,16 @@ from mshuman.errors import MshumanError
 from mshuman.models.profile import SIDES, Profile
 from mshuman.models.geometry import geom_extent
 
-# exo joint -> the canonical human joint it is aligned with (a profile's ``joint_names`` gives the model's name)
-EXO_JOINTS: dict[str, str] = {
-    f"exo_{exo}_{s}": f"{human}_{s}"
-    for s in SIDES
-    for exo, human in (("hip", "hip_flexion"), ("knee", "knee_angle"), ("ankle", "ankle_angle"))
-}
+# exo joint -> the canonical human joint it is aligned with (a profile's ``joint_names`` gives the model's name);
+# per leg in chain order: the three hip hinges in the human's order (flexion, ab/adduction, rotation), knee, ankle
+_ROLES = (("hip", "hip_flexion"), ("hip_adduction", "hip_adduction"), ("hip_rotation", "hip_rotation"),
+          ("knee", "knee_angle"), ("ankle", "ankle_angle"))
+EXO_JOINTS: dict[str, str] = {f"exo_{exo}_{s}": f"{human}_{s}" for s in SIDES for exo, human in _ROLES}
+# the exo joints without a motor: the hip rotation follows the thigh through the cuffs (MARCH has no
+# powered hip rotation); every other exo joint is PID-tracked
+EXO_PASSIVE_JOINTS: list[str] = [f"exo_hip_rotation_{s}" for s in SIDES]
 # motor actuator -> exo joint it drives (gear 1, so ctrl is the joint torque in N m)
-EXO_MOTORS: dict[str, str] = {f"exo_motor_{j[4:]}": j for j in EXO_JOINTS}
+EXO_MOTORS: dict[str, str] = {f"exo_motor_{j[4:]}": j for j in EXO_JOINTS if j not in EXO_PASSIVE_JOINTS}
 BANDAGES: list[str] = [f"bandage_{seg}_{s}" for s in SIDES for seg in ("thigh", "shank")]
 EXO_BODIES: list[str] = ["exo_pelvis"] + [f"exo_{seg}_{s}" for s in SIDES for seg in ("thigh", "shank", "foot")]
 
@@ -70,10 +72,18 @@ class ExoDesign:
     # motor torque limits (ctrlrange), N m: the peak sagittal moments of level walking of the human+exo system
     # (about 1.0, 0.8 and 1.5 N m/kg at hip, knee and ankle for ~70 kg) fit within them
     hip_torque: float = 100.0
+    # hip ab/adduction (frontal plane): peak moment of level walking about 1.0 N m/kg, as the hip flexion
+    hip_adduction_torque: float = 100.0
     knee_torque: float = 100.0
     ankle_torque: float = 100.0
     joint_damping: float = 1.0  # N m s/rad: gearbox friction of each exo joint
     joint_armature: float = 0.05  # kg m^2: reflected rotor inertia (~5e-6 kg m^2 rotor x 100^2 gear ratio)
+    # the exo hip joints beyond flexion (MARCH: hip ab/adduction powered; hip rotation not): each is a hinge
+    # with the human joint's axis and anchor at qpos0, in the human's order; False leaves the joint out
+    hip_adduction_joint: bool = True  # powered and PID-tracked, like flexion, knee and ankle
+    hip_rotation_joint: bool = False  # passive: no motor, the cuffs turn it with the thigh
+    rotation_damping: float = 0.5  # N m s/rad: bearing friction of the passive hip rotation
+    rotation_armature: float = 0.005  # kg m^2: no gearbox behind it
     # leg bandages: strap on soft tissue; 2e4 N/m deflects 5 mm under 100 N
     bandage_stiffness: float = 2.0e4  # N/m
     bandage_damping: float = 100.0  # N s/m (~0.25 of critical for a 2 kg segment)
@@ -153,33 +163,42 @@ def bandage_forces(model: mujoco.MjModel, data: mujoco.MjData, ids: np.ndarray) 
 class ExoIndices:
     """Index arrays of the exo in a compiled model, all in :data:`EXO_JOINTS` order."""
 
+    names: list  # the exo joints of this model (those of EXO_JOINTS it has, in that order)
     exo_qpos: np.ndarray  # qpos addresses of the exo joints
     exo_dof: np.ndarray  # their dof addresses
     human_qpos: np.ndarray  # qpos addresses of the human joints they are aligned with
     human_dof: np.ndarray
-    motors: np.ndarray  # actuator ids of EXO_MOTORS
+    motors: np.ndarray  # actuator ids of the model's EXO_MOTORS
+    actuated: np.ndarray  # for each motor, the position of its joint in ``names`` (the PID-tracked joints)
     torque_limit: np.ndarray  # N m, from the motors' ctrlrange
     bandages: np.ndarray  # tendon ids of BANDAGES
 
 
 def exo_indices(model: mujoco.MjModel, profile: Profile) -> ExoIndices:
-    """Look up the exo's joints, the aligned human joints, motors and bandages once (for step loops)."""
+    """Look up the exo's joints, the aligned human joints, motors and bandages once (for step loops).
+
+    The hip, knee and ankle flexion joints and their motors are required; the hip ab/adduction and rotation
+    joints are taken when the model has them (:class:`ExoDesign` may leave them out)."""
     def jid(name: str) -> int:
         i = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
         if i < 0:
             raise MshumanError(f"the model has no joint {name!r}; load it with variant='exo'")
         return i
 
-    exo = [jid(j) for j in EXO_JOINTS]
-    human = [jid(profile.joint_names.get(h, h)) for h in EXO_JOINTS.values()]
-    motors = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, a) for a in EXO_MOTORS]
-    if min(motors) < 0:
+    required = [f"exo_{k}_{s}" for s in SIDES for k in ("hip", "knee", "ankle")]
+    names = [j for j in EXO_JOINTS if j in required or mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, j) >= 0]
+    exo = [jid(j) for j in names]
+    human = [jid(profile.joint_names.get(EXO_JOINTS[j], EXO_JOINTS[j])) for j in names]
+    pairs = [(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, a), j) for a, j in EXO_MOTORS.items() if j in names]
+    motors = [a for a, _ in pairs]
+    if not motors or min(motors) < 0:
         raise MshumanError("the model has no exo motors; load it with variant='exo'")
     return ExoIndices(
+        names=names,
         exo_qpos=model.jnt_qposadr[exo].copy(), exo_dof=model.jnt_dofadr[exo].copy(),
         human_qpos=model.jnt_qposadr[human].copy(), human_dof=model.jnt_dofadr[human].copy(),
-        motors=np.array(motors), torque_limit=model.actuator_ctrlrange[motors, 1].copy(),
-        bandages=bandage_ids(model),
+        motors=np.array(motors), actuated=np.array([names.index(j) for _, j in pairs], dtype=int),
+        torque_limit=model.actuator_ctrlrange[motors, 1].copy(), bandages=bandage_ids(model),
     )
 
 
@@ -306,8 +325,9 @@ def _add_belt(belt, geo: _Geometry, design: ExoDesign) -> None:
 
 def _add_leg(spec: mujoco.MjSpec, belt, geo: _Geometry, s: str, design: ExoDesign, planes: list[str]) -> None:
     m, d = geo.m, geo.d
-    roles = (("hip", "hip_flexion"), ("knee", "knee_angle"), ("ankle", "ankle_angle"))
-    joints = {k: geo.joint(f"{h}_{s}") for k, h in roles}
+    extra = [k for k, on in (("hip_adduction", design.hip_adduction_joint),
+                             ("hip_rotation", design.hip_rotation_joint)) if on]
+    joints = {k: geo.joint(f"{h}_{s}") for k, h in _ROLES if k in ("hip", "knee", "ankle") or k in extra}
     anchor = {k: d.xanchor[j].copy() for k, j in joints.items()}
     axis = {k: d.xaxis[j].copy() for k, j in joints.items()}
     femur, tibia = int(m.jnt_bodyid[joints["hip"]]), int(m.jnt_bodyid[joints["knee"]])
@@ -324,14 +344,22 @@ def _add_leg(spec: mujoco.MjSpec, belt, geo: _Geometry, s: str, design: ExoDesig
     H = {k: housing(k) for k in anchor}
     P = {k: geo.to_P(x) for k, x in anchor.items()}  # joint anchors in the pelvis frame
 
-    def link(parent, name: str, joint_key: str, parent_origin: np.ndarray):
-        body = parent.add_body(name=name, pos=P[joint_key] - parent_origin, quat=[1, 0, 0, 0])
+    def hinge(body, joint_key: str, origin: np.ndarray) -> None:
         j = joints[joint_key]
         lo, hi = (m.jnt_range[j] if m.jnt_limited[j] else (-np.pi, np.pi))
-        body.add_joint(name=f"exo_{joint_key}_{s}", type=mujoco.mjtJoint.mjJNT_HINGE, pos=[0, 0, 0],
+        passive = f"exo_{joint_key}_{s}" in EXO_PASSIVE_JOINTS
+        body.add_joint(name=f"exo_{joint_key}_{s}", type=mujoco.mjtJoint.mjJNT_HINGE, pos=P[joint_key] - origin,
                        axis=geo.dir_P(axis[joint_key]), range=[lo, hi], limited=mujoco.mjtLimited.mjLIMITED_TRUE,
-                       damping=[design.joint_damping, 0, 0], armature=design.joint_armature,
+                       damping=[design.rotation_damping if passive else design.joint_damping, 0, 0],
+                       armature=design.rotation_armature if passive else design.joint_armature,
                        stiffness=[0, 0, 0], frictionloss=0)
+
+    def link(parent, name: str, joint_key: str, parent_origin: np.ndarray, more=()):
+        """A link body at the anchor of ``joint_key``, with its hinge and then those of ``more`` (the human's
+        joint order in the same body: MuJoCo composes a body's joints in order)."""
+        body = parent.add_body(name=name, pos=P[joint_key] - parent_origin, quat=[1, 0, 0, 0])
+        for k in (joint_key, *more):
+            hinge(body, k, P[joint_key])
         return body
 
     def housing_geom(body, k: str, radius: float, mass: float, origin: np.ndarray) -> None:
@@ -378,7 +406,7 @@ def _add_leg(spec: mujoco.MjSpec, belt, geo: _Geometry, s: str, design: ExoDesig
         # rest length = the length at the neutral pose: the two sites coincide there, so 0; a zero-length
         # spring pulls limb and cuff back together from every direction
 
-    thigh = link(belt, f"exo_thigh_{s}", "hip", np.zeros(3))
+    thigh = link(belt, f"exo_thigh_{s}", "hip", np.zeros(3), extra)
     housing_geom(thigh, "hip", 0.045, 0.30 * design.mass_thigh, P["hip"])
     _rod(thigh, f"exo_thigh_link_{s}", geo.to_P(H["hip"]), geo.to_P(H["knee"]), 0.016, 0.40 * design.mass_thigh,
          _ALU, P["hip"])
@@ -415,9 +443,13 @@ def _add_leg(spec: mujoco.MjSpec, belt, geo: _Geometry, s: str, design: ExoDesig
 
 def _add_motors(spec: mujoco.MjSpec, design: ExoDesign) -> None:
     """Torque motors on the exo joints, appended after every muscle (ctrl = joint torque, N m)."""
-    limit = {"hip": design.hip_torque, "knee": design.knee_torque, "ankle": design.ankle_torque}
+    limit = {"hip": design.hip_torque, "hip_adduction": design.hip_adduction_torque, "knee": design.knee_torque,
+             "ankle": design.ankle_torque}
+    names = {j.name for j in spec.joints}
     for motor, joint in EXO_MOTORS.items():
-        tau = limit[joint.split("_")[1]]
+        if joint not in names:
+            continue
+        tau = limit[joint[4:-2]]
         act = spec.add_actuator(name=motor, target=joint, trntype=mujoco.mjtTrn.mjTRN_JOINT)
         act.set_to_motor()
         act.gear = [1, 0, 0, 0, 0, 0]
@@ -434,6 +466,8 @@ def _align_keyframes(spec: mujoco.MjSpec, profile: Profile) -> None:
         qpos = model.key_qpos[k].copy()
         for exo, human in EXO_JOINTS.items():
             je = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, exo)
+            if je < 0:
+                continue
             jh = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, profile.joint_names.get(human, human))
             qpos[model.jnt_qposadr[je]] = qpos[model.jnt_qposadr[jh]]
         key.qpos = qpos
