@@ -46,13 +46,14 @@ def test_resume_after_sigkill_continues_steps_and_replay_buffer(tmp_path):
     metrics = json.loads(done.stdout)
     assert metrics["complete"] and metrics["sessions"] == 2
     # the running observation statistics went on from the checkpoint too: VecNormalize counts one observation
-    # per reset and per step, so the stage's count is 320 steps + 2 resets (one per session), not 320 - k + 1
+    # per reset and per step, so the stage's count is 320 steps + the first reset: the resumed session goes on
+    # from the saved env states (exact resume), it starts no new episode (and not 320 - k + 1: nothing lost)
     import pickle
 
     assert (run / "collect" / "vecnormalize.pkl").is_file()
     with open(run / "collect" / "vecnormalize.pkl", "rb") as f:
         stats = pickle.load(f).obs_rms
-    assert stats.count == pytest.approx(320 + 2 + 1e-4)
+    assert stats.count == pytest.approx(320 + 1 + 1e-4)
     assert metrics["env_steps"] == metrics["env_steps_budget"] == 320 + 96
     assert metrics["stages"]["collect"]["env_steps"] == 320
     # the buffer went on from the checkpoint: it holds every transition of the stage, not only those after the kill

@@ -14,6 +14,7 @@ fills the observation buffer.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import logging
 import math
@@ -395,6 +396,39 @@ class MuscleEnv(gym.Env):
         errors = self.tracking_errors(qref, vref)
         reward, terms, diagnostics = self._reward(qref, vref, errors)
         return {"reward": reward, "reward_terms": terms, "reward_diagnostics": diagnostics, "tracking_error": errors}
+
+    # ---- exact state (checkpoints) -------------------------------------------------------------------
+    # The episode's own variables a step depends on, besides MuJoCo's integration state; a task adds its own.
+    EPISODE_STATE: ClassVar[tuple[str, ...]] = ("_t0", "_t", "_steps", "_chunk_start", "_chunk_q", "_chunk_v",
+                                                "_ref_now", "_ref_next", "_bad_warnings")
+
+    def get_state(self) -> dict:
+        """Everything the next :meth:`step` depends on: MuJoCo's integration state (``mj_getState``,
+        ``mjSTATE_INTEGRATION``: q, q̇, activations, controls, applied forces, warm start), its warning
+        counters, the episode's variables (:attr:`EPISODE_STATE`) and the random generator. With
+        :meth:`set_state` a run resumed from a checkpoint steps exactly as the uninterrupted one."""
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        mj = np.empty(mujoco.mj_stateSize(self.model, spec))
+        mujoco.mj_getState(self.model, self.data, mj, spec)
+        return {"mj": mj, "warnings": self.data.warning.number.copy(),
+                "episode": {k: copy.deepcopy(getattr(self, k)) for k in self.EPISODE_STATE},
+                "rng": copy.deepcopy(self.np_random.bit_generator.state)}
+
+    def set_state(self, state: dict) -> None:
+        """Continue from a :meth:`get_state` of this task (same model)."""
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        mj = np.asarray(state["mj"], dtype=float)
+        if mj.shape != (mujoco.mj_stateSize(self.model, spec),):
+            raise MshumanError(f"saved env state has {mj.size} numbers, this model's state {mujoco.mj_stateSize(self.model, spec)}: "
+                               "the checkpoint is of another model")
+        mujoco.mj_setState(self.model, self.data, mj, spec)
+        mujoco.mj_forward(self.model, self.data)
+        self.data.warning.number[:] = state["warnings"]
+        for k, v in state["episode"].items():
+            setattr(self, k, copy.deepcopy(v))
+        for k in ("_chunk_q", "_chunk_v"):
+            getattr(self, k).flags.writeable = False
+        self.np_random.bit_generator.state = copy.deepcopy(state["rng"])
 
     # ---- gymnasium API -----------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):

@@ -49,6 +49,8 @@ from mshuman.training.sac import (
     learning_rate,
     load_normalizer,
     load_sac,
+    restore_sampling_state,
+    save_sampling_state,
     next_multiple,
     save_normalizer,
     wrap_normalizer,
@@ -277,14 +279,16 @@ class _Trainer:
         normalize = vec.normalize_obs if cfg.normalize_obs else (lambda o: o)
         if ckpt is not None:
             cstate = read_json(ckpt / "state.json", dict)
-            model = load_sac(ckpt / "model.zip", env=vec, device=cfg.device)
+            model = load_sac(ckpt / "model.zip", env=vec, device=cfg.device, force_reset=False)
             replay_seq = cstate.get("replay_seq")
             if replay_seq is None:  # a checkpoint of an earlier version: the whole buffer pickled by SB3
                 model.load_replay_buffer(str(ckpt / "replay_buffer.pkl"))
                 replay_seq = -1
             else:
                 run.replay_store(stage.name).load_into(model.replay_buffer, int(replay_seq))
-            model.set_random_seed(cfg.seed + 1000 * stage_index + 7919 * self.session)
+            if not restore_sampling_state(model, vec, ckpt):  # exact: as if never interrupted
+                model.set_random_seed(cfg.seed + 1000 * stage_index + 7919 * self.session)
+                model._last_obs = None  # an earlier checkpoint: new episodes in every env
             self.evals = cstate["evals"]
             self.timers = dict(cstate["timers"])
             self.wall_before, self.t_start = float(cstate["wall_time_s"]), time.perf_counter()
@@ -343,7 +347,8 @@ class _Trainer:
             state = {"step": int(model.num_timesteps), "evals": self.evals, "wall_time_s": self.elapsed(),
                      "timers": timers, "episodes_before": episodes_before, "session": self.session}
             _, replay["seq"] = run.save_checkpoint(stage.name, int(model.num_timesteps), model, state,
-                                                   save_extra=lambda d: save_normalizer(vec, d),
+                                                   save_extra=lambda d: (save_normalizer(vec, d),
+                                                                         save_sampling_state(model, vec, d)),
                                                    replay_upto=replay["seq"])
             stage_timers["checkpoints"] += time.perf_counter() - t
             run.log(f"checkpoint {stage.name} @ {model.num_timesteps} ({time.perf_counter() - t:.1f} s)")

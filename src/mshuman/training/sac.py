@@ -205,3 +205,52 @@ class CheckpointCallback(BaseCallback):
 def next_multiple(step: int, freq: int) -> int:
     """The first multiple of ``freq`` above ``step``."""
     return int(math.floor(step / freq) + 1) * freq
+
+
+# ---- exact resume: the random generators and the envs' own state, saved with every checkpoint -----------
+SAMPLING_STATE_FILE = "sampling_state.pkl"
+
+
+def save_sampling_state(model, vec, directory: Path) -> None:
+    """What the next env steps and updates draw on, besides the model and the replay buffer: torch's, NumPy's
+    and Python's generators (SAC's sampling, SB3's replay sampling), the action space's (random actions before
+    ``learning_starts``) and every training env's :meth:`~mshuman.envs.base.MuscleEnv.get_state`."""
+    import random
+
+    import numpy as np
+    import torch
+
+    state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "random": random.getstate(),
+             "action_space": model.action_space.np_random.bit_generator.state, "envs": vec.env_method("get_state")}
+    with atomic_path(directory / SAMPLING_STATE_FILE) as tmp, open(tmp, "wb") as f:
+        pickle.dump(state, f, protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def restore_sampling_state(model, vec, directory: Path) -> bool:
+    """Put the generators and the training envs back as :func:`save_sampling_state` left them; the model's
+    ``_last_obs`` (saved in its zip) is the observation of those env states. False when the checkpoint has no
+    such file (an earlier version: the caller reseeds and the envs start new episodes)."""
+    import random
+
+    import numpy as np
+    import torch
+
+    path = directory / SAMPLING_STATE_FILE
+    if not path.is_file():
+        return False
+    try:
+        with open(path, "rb") as f:
+            state = pickle.load(f)
+    except (OSError, pickle.UnpicklingError, EOFError, AttributeError) as exc:
+        raise MshumanError(f"cannot read {path}: {exc}; the checkpoint is damaged — retrain the stage") from exc
+    if len(state["envs"]) != vec.num_envs:
+        raise MshumanError(f"{path} holds {len(state['envs'])} env states, the run has {vec.num_envs} envs")
+    inner = getattr(vec, "venv", vec)  # below VecNormalize: this reset must not count in the statistics
+    inner.reset()  # the wrappers (Monitor) start an episode; the states below replace it
+    for i, env_state in enumerate(state["envs"]):
+        vec.env_method("set_state", env_state, indices=[i])
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["random"])
+    model.action_space.np_random.bit_generator.state = state["action_space"]
+    return True

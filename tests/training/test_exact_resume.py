@@ -1,0 +1,45 @@
+"""A killed and resumed run evaluates exactly as the uninterrupted one with the same seed."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from training_helpers import tiny_config
+
+from mshuman.training import resume, train
+from mshuman.training.rundir import RunDirectory
+
+
+class Killed(BaseException):
+    """Stands in for SIGKILL right after a checkpoint (nothing after it runs)."""
+
+
+def _evals(run):
+    return [{k: r[k] for k in ("env_steps", "stage", "returns", "lengths")}
+            for r in json.loads((run / "eval.json").read_text())]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["e2e", "tsht"])
+def test_resume_after_a_kill_gives_the_uninterrupted_evaluations(tmp_path, monkeypatch, method):
+    cfg = tiny_config("walk", method, checkpoint_freq=48, **{"eval.freq": 48})
+    whole = train(cfg, tmp_path / "whole", progress=False)
+    save = RunDirectory.save_checkpoint
+    calls = []
+
+    def save_then_die(self, stage, step, *args, **kwargs):
+        out = save(self, stage, step, *args, **kwargs)
+        calls.append(step)
+        if len(calls) == 2:  # the second checkpoint of the first stage: after learning has started
+            raise Killed
+        return out
+
+    monkeypatch.setattr(RunDirectory, "save_checkpoint", save_then_die)
+    with pytest.raises(Killed):
+        train(cfg, tmp_path / "killed", progress=False)
+    monkeypatch.undo()
+    resumed = resume(tmp_path / "killed", progress=False)
+    assert resumed["sessions"] == 2 and resumed["resumes"][0]["step"] == calls[-1]
+    assert _evals(tmp_path / "killed") == _evals(tmp_path / "whole")
+    assert resumed["max_eval_return"] == whole["max_eval_return"]
