@@ -409,6 +409,7 @@ class _Trainer:
         env = load_representation(self.envs.eval_task(), self.representation_dir(first))
         sac = load_sac(run.stage_dir(first.name) / "model.zip", device=cfg.device)
         normalize = load_normalizer(run.stage_dir(first.name))
+        sac.set_random_seed(RECORD_SEED + 1000 * cfg.seed)  # the stochastic policy's draws: the same after a resume
         rec = record_activations(env, lambda o, det: sac.predict(normalize(o), deterministic=det)[0], cfg.record.steps,
                                  cfg.record.deterministic, cfg.record.percentile, seed=RECORD_SEED + 1000 * cfg.seed)
         save_npz_atomic(run.activations_file, **rec, muscle_names=np.asarray(env.muscle_names))
