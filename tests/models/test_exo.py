@@ -134,11 +134,13 @@ def test_exo_bodies_motors_bandages(exo_ms, ms_human):
         assert m.actuator_gear[a, 0] == 1 and m.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT
         assert m.actuator_trnid[a, 0] == name2id(m, mujoco.mjtObj.mjOBJ_JOINT, joint)
         np.testing.assert_allclose(m.actuator_ctrlrange[a], [-limits[role(joint)], limits[role(joint)]])
-    # bandages: a stiff spring-damper between a site on the bone and one on the exo cuff, rest length 0
+    # bandages: a stiff spring-damper between a site on the bone and one on the exo cuff, rest length 0;
+    # the shank cuff has a play of shank_slack (spring dead band [0, slack])
     ids = bandage_ids(m)
     np.testing.assert_allclose(m.tendon_stiffness[ids], DESIGN.bandage_stiffness)
     np.testing.assert_allclose(m.tendon_damping[ids], DESIGN.bandage_damping)
-    np.testing.assert_allclose(m.tendon_lengthspring[ids], 0.0)
+    slack = [DESIGN.shank_slack if "shank" in b else 0.0 for b in BANDAGES]
+    np.testing.assert_allclose(m.tendon_lengthspring[ids], np.column_stack([np.zeros(4), slack]))
     for name in BANDAGES:
         seg, side = name.split("_")[1:]
         human = name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"{name}_human")
@@ -164,8 +166,9 @@ def test_bandage_ids_needs_the_exo_variant(ms_human):
 
 # ---- alignment -------------------------------------------------------------------------------------
 def test_exo_hinges_aligned_with_human_joints(exo_model):
-    """At qpos0 each exo hinge has the human joint's world axis and anchor; moving both by the same angle
-    keeps the hip and ankle aligned (exo angle == human angle)."""
+    """At qpos0 each exo hinge but the knee has the human joint's world axis and anchor (the knee's is fitted
+    to the human knee, a few degrees and millimetres away); moving both by the same angle keeps the hip and
+    ankle aligned (exo angle == human angle)."""
     m, profile = exo_model.model, exo_model.profile
     d = mujoco.MjData(m)
     mujoco.mj_kinematics(m, d)
@@ -174,9 +177,14 @@ def test_exo_hinges_aligned_with_human_joints(exo_model):
         human = EXO_JOINTS[exo]
         je = name2id(m, mujoco.mjtObj.mjOBJ_JOINT, exo)
         jh = name2id(m, mujoco.mjtObj.mjOBJ_JOINT, profile.joint_names[human])
+        np.testing.assert_allclose(m.jnt_range[je], m.jnt_range[jh])
+        if "knee" in exo:  # fitted: within 6 degrees and 1 cm (normal to the axis) of the human's at qpos0
+            assert d.xaxis[je] @ d.xaxis[jh] > np.cos(np.radians(6.0))
+            shift = d.xanchor[je] - d.xanchor[jh]
+            assert np.linalg.norm(shift - (shift @ d.xaxis[jh]) * d.xaxis[jh]) < 0.01
+            continue
         np.testing.assert_allclose(d.xaxis[je], d.xaxis[jh], atol=1e-9)
         np.testing.assert_allclose(d.xanchor[je], d.xanchor[jh], atol=1e-9)
-        np.testing.assert_allclose(m.jnt_range[je], m.jnt_range[jh])
     angles = {"r": {"hip": 0.6, "hip_adduction": -0.1, "hip_rotation": -0.4, "knee": 0.0, "ankle": -0.3},
               "l": {"hip": -0.3, "hip_adduction": 0.05, "hip_rotation": 0.2, "knee": 0.0, "ankle": 0.2}}
     d = co_moving_state(m, ix, np.array([angles[n[-1]][role(n)] for n in ix.names]))
@@ -192,10 +200,10 @@ def test_exo_hinges_aligned_with_human_joints(exo_model):
 
 
 def test_bandage_forces_near_zero_when_human_moves_with_exo(exo_model):
-    """Human and exo at the same joint angles: the thigh bandages are exactly at rest; the shank bandages
-    stretch only by the knee misalignment (the human knee translates and rotates with knee_angle, a single
-    exo hinge cannot), which depends on the knee angle alone and stays below 1 cm. The hip's three hinges
-    (flexion, ab/adduction, rotation) are copied, so the hip angles leave the thigh bandages at rest."""
+    """Human and exo at the same joint angles: the thigh bandages are exactly at rest (the hip hinges are
+    copied); the shank cuff sites separate only by the knee misalignment (the human knee translates and rotates
+    with knee_angle, the exo's fitted fixed hinge cannot), which depends on the knee angle alone, stays below
+    1.5 mm up to 1 rad (< 30 N)."""
     m = exo_model.model
     ix = exo_indices(m, exo_model.profile)
     knees = np.array([0.0, 0.2, 0.4, 0.6, 0.8, 1.0])
@@ -208,13 +216,12 @@ def test_bandage_forces_near_zero_when_human_moves_with_exo(exo_model):
             f = bandage_forces(m, d, ix.bandages)
             assert np.abs(f[[0, 2]]).max() < 1e-6  # thigh: N
             np.testing.assert_allclose(f, m.tendon_stiffness[ix.bandages] * bandage_elongations(m, d, ix.bandages))
-            shank[a, c] = f[1]
-            assert f[3] == pytest.approx(f[1], rel=1e-6, abs=1e-6)  # left mirrors right
-    np.testing.assert_allclose(shank, np.repeat(shank[:, :1], 9, axis=1), atol=1e-6)  # independent of hip, ankle
-    misalignment = shank[:, 0] / DESIGN.bandage_stiffness  # m
-    assert misalignment[0] < 2e-5  # straight knee: only the polynomials' constant terms (~1e-5 m)
-    assert np.all(np.diff(misalignment) > 0)
-    assert misalignment[1] < 3e-3 and misalignment.max() < 1e-2  # 0.2 rad: < 3 mm; up to 1 rad: < 1 cm
+            shank[a, c] = d.ten_length[ix.bandages[1]]  # m: the distance of the two shank sites
+            assert d.ten_length[ix.bandages[3]] == pytest.approx(shank[a, c], rel=1e-6, abs=1e-8)  # left mirrors right
+            assert np.abs(f[[1, 3]]).max() < DESIGN.bandage_stiffness * 1.5e-3  # N
+    np.testing.assert_allclose(shank, np.repeat(shank[:, :1], 9, axis=1), atol=1e-8)  # independent of hip, ankle
+    assert shank[0, 0] < 2e-5  # straight knee: only the polynomials' constant terms (~1e-5 m)
+    assert shank[:-1].max() < 1.5e-3  # m, up to 1 rad; the fitted knee's residual: MS-Human-700 1.13 mm, MyoFullBody 0.37
 
 
 # ---- dynamics --------------------------------------------------------------------------------------
@@ -248,8 +255,13 @@ def test_bandage_spring_law_matches_mujoco_with_passive_human(exo_ms):
             mujoco.mj_forward(m, d)  # quantities of the current state
             spring, damper = mujoco_bandage_tensions(m, d, ix.bandages)
             samples.append((bandage_forces(m, d, ix.bandages), bandage_elongations(m, d, ix.bandages),
-                            d.ten_velocity[ix.bandages].copy(), spring, damper))
-    force, elong, vel, spring, damper = (np.array(x) for x in zip(*samples))
+                            d.ten_velocity[ix.bandages].copy(), spring, damper, d.ten_length[ix.bandages].copy()))
+    force, elong, vel, spring, damper, length = (np.array(x) for x in zip(*samples))
+    # the law is compared where the sites are 2 mm apart or more: near coincident sites the direction of a
+    # zero-length spring (its Jacobian, hence dl/dt and the recovered tension) is ill-defined
+    apart = length >= 2e-3
+    assert apart.sum() >= 10
+    force, elong, vel, spring, damper = (x[apart] for x in (force, elong, vel, spring, damper))
     assert np.isfinite(force).all()
     assert np.abs(force).max() > 20.0  # N: the exo drags the passive legs through the cuffs
     assert elong.max() > 1e-3  # m

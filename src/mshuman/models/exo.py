@@ -91,6 +91,17 @@ class ExoDesign:
     # resultant of a strap around the limb); on the skin (~0.05) the knee's screw-home rotation inside the
     # cuff (13 deg at 60 deg flexion in MS-Human-700) would read as ~6 mm of extra strap stretch
     bandage_site_forward: float = 0.0
+    # the exo knee hinge: "fitted" puts its fixed axis and anchor where they best follow the human tibia over
+    # knee_fit_range (least squares at the shank cuff site and, weight knee_fit_ankle_weight, the ankle
+    # centre), as exoskeleton knee joints are aligned on a real user; "neutral" copies knee_angle at qpos0
+    knee_axis: str = "fitted"
+    knee_fit_range: tuple = (0.0, 1.1)  # rad of knee flexion: level walking's range
+    knee_fit_ankle_weight: float = 0.3
+    # play of the shank cuff: the shank bandage's spring carries no force while its two sites are closer than
+    # this (m; MuJoCo's spring dead band, tendon springlength [0, slack]). Off by default: the fitted knee
+    # leaves <= 1.2 mm, and inside a dead band MuJoCo's tendon damping no longer equals b dl/dt
+    # (bandage_forces would then differ from the force MuJoCo applies by up to ~0.5 %)
+    shank_slack: float = 0.0
     thigh_cuff: float = 0.5  # position of the thigh cuff, fraction of hip -> knee
     shank_cuff: float = 0.3  # position of the shank cuff, fraction of knee -> ankle
     clearance: float = 0.025  # m between the human's skin (collision geoms) and the lateral exo links
@@ -398,13 +409,15 @@ def _add_leg(spec: mujoco.MjSpec, belt, geo: _Geometry, s: str, design: ExoDesig
             rgba=[1, 0.2, 0.2, 1])
         body.add_site(name=f"{name}_exo", pos=geo.to_P(site) - origin, size=[0.008, 0, 0], group=3,
                       rgba=[0.2, 0.2, 1, 1])
+        slack = design.shank_slack if seg == "shank" else 0.0
         tendon = spec.add_tendon(name=name, stiffness=[design.bandage_stiffness, 0, 0],
-                                 damping=[design.bandage_damping, 0, 0], springlength=[0.0, 0.0],
+                                 damping=[design.bandage_damping, 0, 0], springlength=[0.0, slack],
                                  limited=mujoco.mjtLimited.mjLIMITED_FALSE, width=0.004, rgba=[1.0, 0.5, 0.0, 1])
         tendon.wrap_site(f"{name}_human")
         tendon.wrap_site(f"{name}_exo")
         # rest length = the length at the neutral pose: the two sites coincide there, so 0; a zero-length
         # spring pulls limb and cuff back together from every direction
+        return site
 
     thigh = link(belt, f"exo_thigh_{s}", "hip", np.zeros(3), extra)
     housing_geom(thigh, "hip", 0.045, 0.30 * design.mass_thigh, P["hip"])
@@ -416,7 +429,14 @@ def _add_leg(spec: mujoco.MjSpec, belt, geo: _Geometry, s: str, design: ExoDesig
     housing_geom(shank, "knee", 0.040, 0.35 * design.mass_shank, P["knee"])
     _rod(shank, f"exo_shank_link_{s}", geo.to_P(H["knee"]), geo.to_P(H["ankle"]), 0.014, 0.40 * design.mass_shank,
          _ALU, P["knee"])
-    cuff(shank, "shank", tibia, "knee", "ankle", design.shank_cuff, 0.25 * design.mass_shank, P["knee"])
+    site = cuff(shank, "shank", tibia, "knee", "ankle", design.shank_cuff, 0.25 * design.mass_shank, P["knee"])
+    if design.knee_axis == "fitted":
+        pos, ax = _fit_knee(geo, joints["knee"], tibia, np.array([site, anchor["ankle"]]),
+                            np.array([1.0, design.knee_fit_ankle_weight]), design.knee_fit_range)
+        knee = spec.joint(f"exo_knee_{s}")
+        knee.pos, knee.axis = geo.to_P(pos) - P["knee"], geo.dir_P(ax)
+    elif design.knee_axis != "neutral":
+        raise MshumanError(f"ExoDesign.knee_axis must be 'fitted' or 'neutral', got {design.knee_axis!r}")
 
     foot = link(shank, f"exo_foot_{s}", "ankle", P["knee"])
     housing_geom(foot, "ankle", 0.030, 0.30 * design.mass_foot, P["ankle"])
@@ -439,6 +459,60 @@ def _add_leg(spec: mujoco.MjSpec, belt, geo: _Geometry, s: str, design: ExoDesig
         for floor in planes:
             spec.add_pair(name=f"{plate}_{floor}", geomname1=plate, geomname2=floor, condim=3,
                           friction=[1.0, 1.0, 0.005, 0.0001, 0.0001])
+
+
+def couple_joints(model: mujoco.MjModel, qpos: np.ndarray) -> None:
+    """Set, in ``qpos``, the joints that the model's joint equalities drive (the knee's coupled tibial
+    translations and rotations: q1 = q1_0 + poly(q2 - q2_0))."""
+    for e in range(model.neq):
+        if model.eq_type[e] == mujoco.mjtEq.mjEQ_JOINT and model.eq_active0[e] and model.eq_obj2id[e] >= 0:
+            a1, a2 = model.jnt_qposadr[model.eq_obj1id[e]], model.jnt_qposadr[model.eq_obj2id[e]]
+            qpos[a1] = model.qpos0[a1] + np.polynomial.polynomial.polyval(qpos[a2] - model.qpos0[a2],
+                                                                           model.eq_data[e, :5])
+
+
+def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
+    a = axis / np.linalg.norm(axis)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def _fit_knee(geo: _Geometry, knee: int, tibia: int, points: np.ndarray, weights: np.ndarray,
+              span: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """World anchor and axis of the fixed hinge that best carries ``points`` (world, at qpos0, on the tibia)
+    along the human tibia as ``knee`` flexes over ``span`` (the model's coupled knee; least squares)."""
+    from scipy.optimize import least_squares
+
+    m = geo.m
+    d = mujoco.MjData(m)
+    p0, a0 = geo.d.xanchor[knee].copy(), geo.d.xaxis[knee].copy()
+    local = (points - geo.d.xpos[tibia]) @ geo.d.xmat[tibia].reshape(3, 3)
+    angles = np.linspace(span[0], span[1], 12)
+    target = []
+    for t in angles:
+        q = m.qpos0.copy()
+        q[m.jnt_qposadr[knee]] = t
+        couple_joints(m, q)
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        target.append(d.xpos[tibia] + local @ d.xmat[tibia].reshape(3, 3).T)
+    target = np.array(target)
+    # parameters: anchor shift normal to the axis (2) and axis tilt (2), in a frame (e1, e2) normal to a0
+    e1 = np.cross(a0, [1.0, 0, 0]) if abs(a0[0]) < 0.9 else np.cross(a0, [0, 1.0, 0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(a0, e1)
+
+    def hinge(x):
+        return p0 + x[0] * e1 + x[1] * e2, a0 + x[2] * e1 + x[3] * e2
+
+    def residual(x):
+        p, a = hinge(x)
+        moved = np.array([p + (points - p) @ _rotation(a, t).T for t in angles])
+        return ((moved - target) * weights[None, :, None]).ravel()
+
+    x = least_squares(residual, np.zeros(4), x_scale=[0.01, 0.01, 0.05, 0.05]).x
+    p, a = hinge(x)
+    return p, a / np.linalg.norm(a)
 
 
 def _add_motors(spec: mujoco.MjSpec, design: ExoDesign) -> None:
