@@ -95,6 +95,13 @@ def test_exo_playback_reports_bandage_forces_behind_its_reward(exo_report):
     assert r["playback_reward_min"] <= r["playback_reward_mean"] <= 10.0
     # the exo follows under its PID: small errors, not zero (it is driven through its dynamics)
     assert 0.0 < r["exo_tracking_rms_rad"] <= r["exo_tracking_max_rad"] < 0.5
+    # with the exo's hip ab/adduction and fitted knee (measured with this check: MS-Human-700 legs -0.44 per
+    # step, 96.7 N mean, 283.5 N peak, 0.018 rad RMS; MyoFullBody -11.8, 166 N, 706 N, 0.052 rad)
+    if "ms-human" in r["model"].lower():
+        assert r["playback_reward_mean"] > -5.0 and r["bandage_force_mean_n"] < 150.0
+        assert r["exo_tracking_rms_rad"] < 0.03
+    else:
+        assert r["playback_reward_mean"] > -20.0 and r["bandage_force_mean_n"] < 250.0
 
 
 def test_prosthetic_playback_reports_penetration_and_crutch(small_model):

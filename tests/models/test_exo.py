@@ -307,3 +307,18 @@ def test_exo_on_myofullbody_is_stable(exo_myo, myofullbody):
     d, peak = run_holding_neutral(exo_myo, 0.5)
     assert np.isfinite(d.qpos).all() and warnings_raised(d) == {}
     assert peak < 500.0
+
+
+# ---- the reference played back (mshuman check-task exo) ---------------------------------------------
+def test_reference_playback_forces_on_ms_human_700(ms_human_dir):
+    """The walking reference played kinematically for one cycle, the exo under its PID (check-task exo):
+    bounds a little above the values measured with the hip ab/adduction and the fitted knee (reward per step
+    -2.05, bandage force mean 114.5 N, peak 218.9 N, exo tracking 0.0214 rad RMS); before them the same
+    playback gave -70.9, 708 N, 1657 N and 0.029 rad. Issue 13's targets (>= 7.5, <= 50 N, <= 200 N) are not
+    met yet: the unfollowed hip rotation and the PID's tracking lag still load the cuffs by ~100 N."""
+    from mshuman.bench.tasks import check_task
+
+    r = check_task("exo", model="ms-human-700", model_dir=str(ms_human_dir), episodes=0, progress=None)
+    assert r["playback_reward_mean"] > -4.0
+    assert r["bandage_force_mean_n"] < 130.0 and r["bandage_force_peak_n"] < 260.0  # N
+    assert 0.0 < r["exo_tracking_rms_rad"] < 0.03
