@@ -28,8 +28,9 @@ class ExoWalkEnv(MuscleEnv):
     The paper's second task ("Human-Exo interaction", Sec. IV-A) on the ``exo`` variant
     (:mod:`mshuman.models.exo`): hip belt, thigh and shank links and foot plates with hinge joints aligned
     with the hips, knees and ankles, tied to the legs by high-stiffness bandage springs (spatial tendons).
-    The exoskeleton joints track the reference's hip flexion, knee and ankle angles with a PID controller
-    (gains in :class:`~mshuman.envs.config.ExoPID`); the policy controls the human's muscles, and is
+    The powered exoskeleton joints (``pid_joint_names``) track the reference's hip flexion, hip
+    ab/adduction (hip gains), knee and ankle angles with a PID controller (gains in
+    :class:`~mshuman.envs.config.ExoPID`); a passive exo joint, when the model has one, has no motor; the policy controls the human's muscles, and is
     rewarded for tracking the upper limbs while keeping the bandage forces small.
 
     The PID runs as follows: each exo motor becomes a MuJoCo servo (gain k_p, bias −k_p q − k_d q̇, its torque

@@ -1,24 +1,26 @@
 """The ``exo`` variant: a lower-limb exoskeleton strapped to the human model (MjSpec edit).
 
 In the spirit of the MARCH exoskeletons (project-march): a hip belt, thigh and shank links and foot plates,
-with powered sagittal hinges at hip, knee and ankle. The exoskeleton is its own kinematic chain; only its
+with powered hinges for hip flexion, hip ab/adduction, knee and ankle per leg (MARCH's joints), and an
+optional passive hip rotation hinge (``ExoDesign.hip_rotation_joint``, off by default). The exoskeleton is its own kinematic chain; only its
 hip belt is rigidly fixed to the human (a child body of the pelvis, as a tight pelvic harness), and the legs
 are coupled through four leg bandages (cuffs), stiff springs between a site on the human thigh/shank and a
 site on the exo cuff. The bandage spring forces are therefore the human-exoskeleton interaction force::
 
     pelvis (human) ── exo_pelvis (hip belt)
                         ├── exo_thigh_r   hinge exo_hip_r    axis/anchor of hip_flexion_r at qpos0
-                        │     └── exo_shank_r   hinge exo_knee_r   ... of knee_angle_r
+                        │                 hinge exo_hip_adduction_r  ... of hip_adduction_r (then rotation)
+                        │     └── exo_shank_r   hinge exo_knee_r   fitted to knee_angle_r's motion
                         │           └── exo_foot_r    hinge exo_ankle_r  ... of ankle_angle_r
                         └── exo_thigh_l ... (same on the left)
 
 Each hinge's axis and anchor are those of the human joint at the neutral pose (``qpos0``, all joint angles
 zero), with the same direction, so the exo angle equals the human angle when the two move together. The
-human hip and ankle are single hinges there, so their exo joints follow exactly; the human knee translates
-and rotates with ``knee_angle`` (the model's joint equality polynomials), which a single exo hinge cannot
-follow: that misalignment is what the shank bandage absorbs, as on a real exoskeleton (measured at the shank
-cuff on MS-Human-700: 2.4 mm at 0.2 rad of knee flexion, 6.3 mm at 0.6 rad, 8.3 mm at 1.0 rad; see
-``docs/variants.md``).
+human hip (three hinges through one centre) and ankle are copied, so their exo joints follow exactly; the
+human knee translates and rotates with ``knee_angle`` (the model's joint equality polynomials), which a
+single exo hinge cannot follow: the exo knee's fixed axis is fitted to that motion (``ExoDesign.knee_axis``)
+and the shank bandage absorbs the rest, as on a real exoskeleton (at the shank cuff on MS-Human-700: at most
+1.1 mm up to 1 rad of flexion fitted, 8.3 mm with the qpos0 axis; see ``docs/variants.md``).
 
 Every number of the design is a field of :class:`ExoDesign` (documented there and in ``docs/variants.md``).
 Names the tasks rely on: :data:`EXO_JOINTS`, :data:`EXO_MOTORS`, :data:`BANDAGES`, the sites
