@@ -411,7 +411,7 @@ class MuscleEnv(gym.Env):
         mj = np.empty(mujoco.mj_stateSize(self.model, spec))
         mujoco.mj_getState(self.model, self.data, mj, spec)
         return {"mj": mj, "warnings": self.data.warning.number.copy(),
-                "episode": {k: copy.deepcopy(getattr(self, k)) for k in self.EPISODE_STATE},
+                "episode": {k: copy.deepcopy(getattr(self, k)) for k in self.EPISODE_STATE if hasattr(self, k)},
                 "rng": copy.deepcopy(self.np_random.bit_generator.state)}
 
     def set_state(self, state: dict) -> None:

@@ -71,6 +71,7 @@ class ExoWalkEnv(MuscleEnv):
 
     variant: ClassVar[str | None] = "exo"
     config_class: ClassVar[type] = ExoWalkConfig
+    EPISODE_STATE: ClassVar[tuple[str, ...]] = MuscleEnv.EPISODE_STATE + ("_integral", "_forces")  # + the PID's
     reward_term_names: ClassVar[tuple[str, ...]] = ("upper_limb_tracking", "interaction_force")
 
     def _setup_task(self) -> None:
