@@ -57,7 +57,10 @@ def test_checkpoints_are_atomic_and_the_latest_wins(tmp_path):
             self.num_timesteps = 0
 
         def save(self, path):
-            Path(path).write_text("model")
+            import zipfile
+
+            with zipfile.ZipFile(path, "w") as z:  # a checkpoint must read back as a zip (verify_checkpoint)
+                z.writestr("data", "model")
 
     run = RunDirectory.create(tmp_path / "run")
     model, seq = FakeModel(), -1
