@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 TINY = {  # as tests/training/training_helpers.py, with checkpoints and evaluations every 48 steps
-    "collect_steps": 192, "train_steps": 96, "record.steps": 96, "record.percentile": 0.0, "latent.dim": 6,
+    "collect_steps": 960, "train_steps": 480, "record.steps": 96, "record.percentile": 0.0, "latent.dim": 6,
     "sac.learning_starts": 48, "sac.batch_size": 32, "sac.net_arch_pi": [32, 32], "sac.net_arch_qf": [32, 32],
     "eval.freq": 48, "eval.episodes": 1, "checkpoint_freq": 48, "n_envs": 1, "vec_env": "dummy",
     "sac.env_steps_per_update": 8,
@@ -41,6 +41,11 @@ def last_phase(run: Path) -> str:
     log = run / "train.log"
     lines = log.read_text().splitlines() if log.is_file() else []
     return lines[-1][22:90] if lines else "(before the first log line)"
+
+
+def n_lines(run: Path) -> int:
+    log = run / "train.log"
+    return len(log.read_text().splitlines()) if log.is_file() else 0
 
 
 def complete(run: Path) -> bool:
@@ -70,25 +75,28 @@ def main() -> int:
     t0 = time.perf_counter()
     subprocess.run(command(args.method, args.seed, args.out / "whole", args.model), env=env, check=True,
                    capture_output=True)
-    whole_s = time.perf_counter() - t0
-    print(f"uninterrupted run: {whole_s:.0f} s")
+    print(f"uninterrupted run: {time.perf_counter() - t0:.0f} s")
     rng = random.Random(args.seed)
     run, kills = args.out / "killed", 0
     while not complete(run):
         fresh = not (run / "config.json").is_file()  # killed before the run wrote its config: start it again
         cmd = command(args.method, args.seed, run, args.model) if fresh else \
             [sys.executable, "-m", "mshuman", "train", "--resume", str(run), "--no-progress"]
+        lines0 = n_lines(run)
         proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         if kills < args.kills:
-            delay = rng.uniform(0.5, whole_s * 0.6)
-            try:
-                proc.wait(timeout=delay)
-            except subprocess.TimeoutExpired:
+            # after a random number of new log lines (so that kills land in every phase, not in the start-up),
+            # then a random fraction of a second
+            wanted, extra = rng.randint(1, 6), rng.uniform(0.0, 1.5)
+            while proc.poll() is None and n_lines(run) - lines0 < wanted:
+                time.sleep(0.02)
+            time.sleep(extra)
+            if proc.poll() is None:
                 phase = last_phase(run)
                 proc.send_signal(signal.SIGKILL)
                 proc.wait()
                 kills += 1
-                print(f"kill {kills:2d} after {delay:5.1f} s, last log line: {phase}")
+                print(f"kill {kills:2d} after {wanted:2d} new log lines + {extra:.2f} s; last line: {phase}")
                 continue
         proc.wait()
         if proc.returncode != 0:
