@@ -116,3 +116,16 @@ def test_pack_copies_one_policy_that_eval_loads(trained_runs, tmp_path, capsys):
     assert json.loads((best / "packed.json").read_text())["best"] is True
     assert load_policy(best)[1].stage == "collect"
     assert main(["eval", str(run), "--best", "--episodes", "1"]) == 0
+    slim = tmp_path / "slim"
+    assert main(["pack", str(run), "--stage", "collect", "--actor-only", "--out", str(slim)]) == 0
+    assert json.loads((slim / "packed.json").read_text())["actor_only"] is True
+    env_s, predict_s = load_policy(slim)
+    c = evaluate_episodes(env_s, predict_s, 1, seed=3)
+    assert c["returns"] == b["returns"] and c["lengths"] == b["lengths"]  # the actor alone acts: identical
+    import torch
+    import zipfile
+
+    with zipfile.ZipFile(slim / "collect" / "model.zip") as z:
+        state = torch.load(z.open("policy.pth"), weights_only=True)
+    assert all(not v.any() for k, v in state.items() if k.startswith(("critic.", "critic_target.")))
+    assert any(v.any() for k, v in state.items() if k.startswith("actor."))

@@ -56,6 +56,8 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, metavar="OUT", help="new directory")
     p.add_argument("--stage", default=None, help="stage to pack (collect | train; default the last with a model)")
     p.add_argument("--best", action="store_true", help="the stage's best-evaluated policy instead of its final one")
+    p.add_argument("--actor-only", action="store_true", help="zero the critics and optimizer moments (a file "
+                   "about the actor's size: evaluates and analyses the same, cannot continue training)")
     p.set_defaults(func=cmd_pack)
 
     p = sub.add_parser("compare", help="run the task x method grid and write the paper-style table and curves")
@@ -161,7 +163,7 @@ def cmd_eval(args) -> int:
 def cmd_pack(args) -> int:
     from mshuman.training.rundir import pack_policy
 
-    out = pack_policy(args.run, args.out, stage=args.stage, best=args.best)
+    out = pack_policy(args.run, args.out, stage=args.stage, best=args.best, actor_only=args.actor_only)
     size = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
     print(f"packed the policy of {args.run} into {out} ({size / 1e6:.1f} MB)")
     return 0

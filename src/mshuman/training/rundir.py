@@ -259,12 +259,15 @@ class RunDirectory:
 PACK_FILES = ("config.json", "metrics.json", "progress.json", "eval.json", "eval.csv")
 
 
-def pack_policy(run_dir: str | Path, out: str | Path, stage: str | None = None, best: bool = False) -> Path:
+def pack_policy(run_dir: str | Path, out: str | Path, stage: str | None = None, best: bool = False,
+                actor_only: bool = False) -> Path:
     """Copy what one trained policy needs into the new directory ``out``: the run's config, metrics and
     evaluations, and the stage's representation, model (its final one, else its latest checkpoint, written as
     the stage's ``model.zip``) and observation statistics, without replay buffer, monitors or TensorBoard
     files. ``out`` is itself a run directory that ``mshuman eval`` and ``mshuman analyze`` load; ``packed.json``
-    says where it came from. Returns ``out``."""
+    says where it came from. ``actor_only``: the critics, their targets and the optimizers' moments are
+    zeroed (:func:`actor_only_model`), so the file compresses to about the actor's size; it evaluates and
+    analyses as the full one (the actor alone acts) but cannot continue training. Returns ``out``."""
     run = RunDirectory.open(run_dir)
     name, model_file = run.policy_file(stage, best=best)
     out = Path(out)
@@ -277,7 +280,10 @@ def pack_policy(run_dir: str | Path, out: str | Path, stage: str | None = None, 
         if (run.path / f).is_file():
             shutil.copy2(run.path / f, out / f)
     shutil.copytree(src_stage / "representation", dst_stage / "representation")
-    shutil.copy2(model_file, dst_stage / "model.zip")
+    if actor_only:
+        actor_only_model(model_file, dst_stage / "model.zip")
+    else:
+        shutil.copy2(model_file, dst_stage / "model.zip")
     from mshuman.training.sac import NORMALIZER_FILE
 
     if (model_file.parent / NORMALIZER_FILE).is_file():
@@ -288,8 +294,48 @@ def pack_policy(run_dir: str | Path, out: str | Path, stage: str | None = None, 
     elif (model_file.parent / "best.json").is_file():  # the best-evaluated policy
         step = read_json(model_file.parent / "best.json", dict).get("stage_steps")
     write_json_atomic(out / "packed.json", {"from": str(run.path), "stage": name, "model": str(model_file),
-                                             "stage_steps": step, "best": bool(best)})
+                                             "stage_steps": step, "best": bool(best),
+                                             "actor_only": bool(actor_only)})
     return out
+
+
+def actor_only_model(src: Path, dst: Path) -> Path:
+    """A copy of the SB3 SAC file ``src`` whose critic, critic target and optimizer moments are zeros, written
+    compressed to ``dst``: SB3 still loads it (every parameter is there) and ``predict`` is unchanged (only the
+    actor acts), but the values a training step needs are gone."""
+    import io as _io
+    import zipfile
+
+    import torch
+
+    def zeroed(obj):
+        if torch.is_tensor(obj):
+            return torch.zeros_like(obj)
+        if isinstance(obj, dict):
+            return {k: zeroed(v) for k, v in obj.items()}
+        if isinstance(obj, list):
+            return [zeroed(v) for v in obj]
+        return obj
+
+    with zipfile.ZipFile(src) as zin, atomic_path(dst) as tmp, \
+            zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zout:
+        for info in zin.infolist():
+            data = zin.read(info)
+            if info.filename == "policy.pth":
+                state = torch.load(_io.BytesIO(data), map_location="cpu", weights_only=True)
+                state = {k: (torch.zeros_like(v) if k.startswith(("critic.", "critic_target.")) else v)
+                         for k, v in state.items()}
+                buf = _io.BytesIO()
+                torch.save(state, buf)
+                data = buf.getvalue()
+            elif info.filename in ("actor.optimizer.pth", "critic.optimizer.pth"):
+                opt = torch.load(_io.BytesIO(data), map_location="cpu", weights_only=True)
+                opt["state"] = zeroed(opt.get("state", {}))
+                buf = _io.BytesIO()
+                torch.save(opt, buf)
+                data = buf.getvalue()
+            zout.writestr(info.filename, data)
+    return dst
 
 
 def save_model_atomic(model, path: Path) -> Path:
