@@ -109,3 +109,16 @@ def test_unusable_outputs_are_one_line_errors(tmp_path, capsys):
         assert code == 2 and len(errors) == 1 and err[-1].startswith(f"mshuman {argv[0]}: error: "), err
         assert not any("Traceback" in line for line in err) and str(afile) in err[-1]
     assert afile.read_text() == "mine"
+
+
+def test_without_an_opengl_platform_rendering_says_what_to_install(monkeypatch, capsys):
+    import mujoco
+
+    def no_gl(*args, **kwargs):
+        raise ImportError("Cannot use EGL rendering platform. The PyOpenGL EGL library could not be loaded.")
+
+    monkeypatch.setattr(mujoco, "Renderer", no_gl)
+    code = main(["render", "--model", "myofullbody", "--out", "unused.png"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and "sudo apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri" in err[-1]
+    assert not any("Traceback" in line for line in err)

@@ -21,6 +21,7 @@ import numpy as np
 from mshuman.analysis.config import VIEWS, VideoConfig
 from mshuman.analysis.rollout import Rollout
 from mshuman.errors import MshumanError
+from mshuman.models.rendering import make_renderer
 
 
 _VIEW_OFFSET = dict(zip(VIEWS, (90.0, -90.0, 180.0)))  # camera azimuth from the walking direction, deg
@@ -38,11 +39,7 @@ class GhostRenderer:
         model.vis.quality.offsamples = 0  # multisampling is the slowest part on a software renderer
         model.vis.quality.numslices = min(model.vis.quality.numslices, cfg.slices)
         model.vis.quality.numstacks = min(model.vis.quality.numstacks, max(2, cfg.slices // 2))
-        try:
-            self.renderer = mujoco.Renderer(model, height=height, width=width, max_geom=4 * model.ngeom + 20000)
-        except Exception as exc:  # no OpenGL platform
-            raise MshumanError(f"offscreen rendering failed ({exc}); set MUJOCO_GL=egl (needs libegl1 and Mesa) "
-                               "or MUJOCO_GL=osmesa (needs libosmesa6)") from exc
+        self.renderer = make_renderer(model, height=height, width=width, max_geom=4 * model.ngeom + 20000)
         self.model = model
         self.data = mujoco.MjData(model)
         self.ghost = mujoco.MjData(model)

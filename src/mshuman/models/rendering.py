@@ -28,6 +28,18 @@ def facing_direction(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
     return v / n if n > 1e-9 else np.array([1.0, 0.0, 0.0])
 
 
+def make_renderer(model: mujoco.MjModel, **kwargs) -> mujoco.Renderer:
+    """``mujoco.Renderer(model, **kwargs)``; without an OpenGL platform, one message saying what to install."""
+    try:
+        return mujoco.Renderer(model, **kwargs)
+    except Exception as exc:  # no OpenGL platform (missing EGL/Mesa libraries, no display for glfw)
+        raise MshumanError(
+            f"offscreen rendering failed ({exc}); it needs EGL and Mesa (Debian/Ubuntu: sudo apt-get install libegl1 "
+            "libegl-mesa0 libgl1-mesa-dri) with MUJOCO_GL=egl (mshuman's default), or OSMesa (libosmesa6) with "
+            "MUJOCO_GL=osmesa"
+        ) from exc
+
+
 class Recorder:
     """Renders frames of one model; reuse it for a video."""
 
@@ -35,13 +47,7 @@ class Recorder:
                  elevation: float = -10.0, side_angle: float = 0.0, track_body: str = "pelvis"):
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, height)
-        try:
-            self.renderer = mujoco.Renderer(model, height=height, width=width)
-        except Exception as exc:  # no OpenGL platform
-            raise MshumanError(
-                f"offscreen rendering failed ({exc}); set MUJOCO_GL=egl (needs libegl1 and mesa) or "
-                "MUJOCO_GL=osmesa (needs libosmesa6)"
-            ) from exc
+        self.renderer = make_renderer(model, height=height, width=width)
         self.model = model
         self.camera = mujoco.MjvCamera()
         self.camera.distance = distance
