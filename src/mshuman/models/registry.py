@@ -97,7 +97,7 @@ def locate(name: str, model_dir: str | Path | None = None) -> ModelSource:
     if known.embedded:
         return ModelSource(name, _embedded_path(known.filename), "musclemimic-models")
     if model_dir is not None and not Path(model_dir).expanduser().is_dir():
-        raise MshumanError(f"--model-dir {model_dir} is not a directory; {_how_to_get(model_dir)}")
+        raise MshumanError(f"model directory {model_dir} (model_dir, --model-dir) is not a directory; {_how_to_get(model_dir)}")
     for origin, directory in search_locations(model_dir):
         candidate = directory / known.filename
         if candidate.is_file():
@@ -116,10 +116,10 @@ def resolve(
     """
     if model_file is not None:
         if name is not None:
-            raise MshumanError("give either --model NAME or --model-file PATH, not both")
+            raise MshumanError("give either a model name (model, --model NAME) or a model file (model_file, --model-file PATH), not both")
         path = Path(model_file).expanduser()
         if not path.is_file():
-            raise MshumanError(f"--model-file {path}: no such file")
+            raise MshumanError(f"model file {path} (model_file, --model-file): no such file")
         return ModelSource(path.stem, path.resolve(), "--model-file")
     if name is not None:
         return locate(name, model_dir)
