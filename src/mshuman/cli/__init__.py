@@ -86,7 +86,13 @@ def os_error_message(exc: OSError) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    try:
+        parser = build_parser()
+    except RuntimeError as exc:  # MuJoCo refuses to import, e.g. MUJOCO_GL=typo
+        if "MUJOCO_GL" not in str(exc):
+            raise
+        print(f"mshuman: error: {exc}; use MUJOCO_GL=egl (the default), osmesa or glfw", file=sys.stderr)
+        return 2
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
