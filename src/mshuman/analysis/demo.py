@@ -101,8 +101,10 @@ def run_demo(out: str | Path = "mshuman-demo", *, model: str | None = None, mode
     every = 2  # 25 frames per second of simulated time at the 50 Hz control rate
     while len(frames) * base.control_dt * every < video_seconds and len(eps) < 10:
         eps += rollout(env, predict, 1, seed=len(eps), frames=frames, render_every=every)
-    joints = plot_joint_angles(eps[0], base.model, base.profile.joint_names, out / "joint_angles.png",
-                               title=f"TSHT after {metrics['env_steps']} steps ({metrics['model']})")
+    longest = max(eps, key=lambda e: len(e["time"]))  # the plot of the longest episode, not the first
+    joints = plot_joint_angles(longest, base.model, base.profile.joint_names, out / "joint_angles.png",
+                               title=f"TSHT after {metrics['env_steps']} steps ({metrics['model']}), "
+                                     f"longest of {len(eps)} episodes")
     video = write_video(frames, out / "demo.mp4", fps=1.0 / (base.control_dt * every))
     summary = {
         "run": str(run_dir), "model": metrics["model"], "model_note": metrics["model_note"],
