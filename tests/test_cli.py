@@ -122,3 +122,13 @@ def test_without_an_opengl_platform_rendering_says_what_to_install(monkeypatch, 
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and "sudo apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri" in err[-1]
     assert not any("Traceback" in line for line in err)
+
+
+def test_a_bad_reference_fails_before_the_run_directory_exists(tmp_path, capsys):
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"")
+    out = tmp_path / "run"
+    code = main(["train", "--preset", "quick", "--model", "myofullbody", "--set", f"env_kwargs.reference={json.dumps(str(bad))}",
+                 "--out", str(out), "--no-progress"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and "not a .npz file" in err[-1] and not out.exists()

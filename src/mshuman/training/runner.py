@@ -68,6 +68,9 @@ def train(config: TrainConfig, out: str | Path, *, force: bool = False, progress
     """
     config.validate()
     check_device(config.device)
+    from mshuman.training.envs import acquire_task, release_task
+
+    release_task(config, acquire_task(config))  # a bad model or reference fails here, before the run exists
     run = RunDirectory.create(out, force=force)
     try:
         config.save(run.path / "config.json")
