@@ -78,6 +78,9 @@ def sac_training_rate(model_name: str | None, frame_skip: int = 10, net_arch=(51
     model.train_freq = model.train_freq.__class__(train_freq, model.train_freq.unit)
     model.gradient_steps = gradient_steps
     model.learning_starts = min(100, steps // 4)
+    from stable_baselines3.common.logger import Logger
+
+    model.set_logger(Logger(folder=None, output_formats=[]))  # SB3's default makes an empty SB3-<date> folder in /tmp
     model.learn(total_timesteps=model.learning_starts)  # fill before timing
     Timed.seconds = 0.0
     t0 = time.perf_counter()
