@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
 import typing
 from typing import Any
 
@@ -47,17 +48,15 @@ def check_value(name: str, value, kind, limit: Bounds | None = None) -> None:
     """One value against its annotation ``kind`` and range ``limit`` (see the module docstring)."""
     args = typing.get_args(kind)
     origin = typing.get_origin(kind)
-    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+    if origin in (typing.Union, types.UnionType):  # X | None, str | float
         if value is None and type(None) in args:
             return
         options = [a for a in args if a is not type(None)]
         if str in options and isinstance(value, str):
             return
         numeric = [a for a in options if a in (int, float)]
-        if len(options) == 1:
-            return check_value(name, value, options[0], limit)
-        if numeric:
-            return check_value(name, value, numeric[0], limit)
+        if len(options) == 1 or numeric:
+            check_value(name, value, options[0] if len(options) == 1 else numeric[0], limit)
         return
     if kind is bool:
         if not isinstance(value, bool):

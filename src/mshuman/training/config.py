@@ -187,11 +187,10 @@ class TrainConfig:
 
     @classmethod
     def load(cls, path: str | Path) -> TrainConfig:
+        from mshuman.io import read_json
+
         path = Path(path)
-        try:
-            return cls.from_dict(json.loads(path.read_text()), source=str(path))
-        except (OSError, json.JSONDecodeError) as exc:
-            raise MshumanError(f"cannot read the run configuration {path}: {exc}") from exc
+        return cls.from_dict(read_json(path, dict, hint="restore config.json from a copy of the run"), source=str(path))
 
     def validate(self) -> TrainConfig:
         """Raise :class:`MshumanError` for values no run can use (types and ranges first: :data:`BOUNDS`)."""

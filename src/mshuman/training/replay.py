@@ -15,14 +15,13 @@ at the next save, once a checkpoint that holds the snapshot exists: a kill at an
 
 from __future__ import annotations
 
-import json
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from mshuman.errors import MshumanError
-from mshuman.io import save_npz_atomic, write_json_atomic
+from mshuman.io import read_json, save_npz_atomic, write_json_atomic
 
 FIELDS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
 INDEX_FILE = "replay.json"  # seq -> rows of that file, and which files are snapshots
@@ -39,11 +38,7 @@ class ReplayStore:
         path = self.dir / INDEX_FILE
         if not path.is_file():
             return {"files": []}
-        try:
-            return json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise MshumanError(f"cannot read the replay-buffer index {path}: {exc}; resume from an earlier run copy "
-                               "or retrain the stage") from exc
+        return read_json(path, dict, hint="resume from an earlier copy of the run or retrain the stage")
 
     def _write_index(self, index: dict) -> None:
         write_json_atomic(self.dir / INDEX_FILE, index)
