@@ -110,6 +110,9 @@ def test_prosthetic_playback_reports_penetration_and_crutch(small_model):
     assert r["max_penetration_mm"] >= r["max_floor_penetration_mm"] >= 0.0
     assert 0.0 <= r["crutch_tip_touch_fraction"] <= 1.0 and 0.0 <= r["prosthetic_stance_fraction"] <= 1.0
     assert "bandage_force_mean_n" not in r
+    # the crutch reaches the floor in the prosthetic stance and nothing sinks into it (measured with this
+    # check: MS-Human-700 legs 59 % of the stance, floor 6.8 mm; MyoFullBody 52 %, 2.9 mm; MS-Human-700 55 %)
+    assert r["crutch_tip_touch_in_stance_fraction"] > 0.4 and r["max_floor_penetration_mm"] < 10.0
 
 
 def test_cli_json(small_model, capsys):

@@ -111,6 +111,8 @@ class ExoWalkConfig(WalkConfig):
 class ProstheticWalkConfig(WalkConfig):
     """Walking with a right below-knee prosthesis and a crutch; reward and observation as in Walk."""
 
+    crutch_gait: bool = True  # the reference's right arm re-solved to plant the crutch in the prosthetic stance
+
 
 def make_config(cls: type, config=None, overrides: dict | None = None, *, check: bool = True):
     """``config`` (an instance of ``cls``, a dict of fields, or None for the defaults) with ``overrides``.

@@ -20,7 +20,10 @@ class ProstheticWalkEnv(WalkEnv):
     * fewer muscles (the action and the muscle parts of the observation shrink by the removed set);
     * the removed joints (right ankle, subtalar, toes) absent from q, q̇ and the concerned joints (q_c keeps
       the right hip and knee); the passive prosthetic ankle is not tracked (no muscle moves it);
-    * the profile's right foot is the prosthetic foot (``profile.key_bodies["foot_r"]``).
+    * the profile's right foot is the prosthetic foot (``profile.key_bodies["foot_r"]``);
+    * with ``crutch_gait`` (default) the reference's right arm is re-solved so the crutch tip is planted while
+      the prosthetic foot is in stance (:func:`mshuman.motion.crutch.crutch_gait`): the walking cycle's arm
+      swings the hand highest exactly then, so no crutch that follows it reaches the floor.
 
     ## Arguments
     As Walk; ``config`` is a :class:`~mshuman.envs.config.ProstheticWalkConfig`.
@@ -28,3 +31,10 @@ class ProstheticWalkEnv(WalkEnv):
 
     variant: ClassVar[str | None] = "prosthesis"
     config_class: ClassVar[type] = ProstheticWalkConfig
+
+    def _setup_task(self) -> None:
+        super()._setup_task()
+        if self.config.crutch_gait:
+            from mshuman.motion.crutch import crutch_gait
+
+            self.reference = crutch_gait(self.loaded, self.reference, hold=(self.joints.locked, self._lock_values))

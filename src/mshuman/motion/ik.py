@@ -80,7 +80,10 @@ class IKResult:
 class MarkerIK:
     """An IK solver for one model and marker set (build once, solve many clips)."""
 
-    def __init__(self, loaded, marker_set: MarkerSet | str | None = None, options: IKOptions | None = None):
+    def __init__(self, loaded, marker_set: MarkerSet | str | None = None, options: IKOptions | None = None,
+                 joints=None):
+        """``joints``: joint ids the solver may move (default all); every other coordinate keeps its value,
+        and only the equality constraints these joints drive are applied."""
         self.loaded = loaded
         self.marker_set = marker_set_for(loaded, marker_set)
         self.options = options or IKOptions()
@@ -95,7 +98,13 @@ class MarkerIK:
         self.site_ids = np.array([mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, f"marker_{n}")
                                   for n in self.marker_set.names])
         self.coupling = QposCouplings(self.model)
+        self._moving = None
+        if joints is not None:
+            self._moving = np.array([int(self.model.jnt_dofadr[j]) + k for j in joints
+                                     for k in range(_dof_count(self.model, j))], dtype=int)
         self._build_coordinates()
+        if self._moving is not None:
+            self.coupling = self.coupling.driven_by(self._moving)
 
     # ---- coordinates -------------------------------------------------------------------------------
     def _build_coordinates(self) -> None:
@@ -141,10 +150,28 @@ class MarkerIK:
         mujoco.mj_kinematics(self.model, self.data)
         return self.data.site_xpos[self.site_ids].copy()
 
+    @property
+    def columns(self) -> np.ndarray:
+        """The independent coordinates the solver may move (indices of its columns; ``joints`` at
+        construction)."""
+        if self._moving is None:
+            return np.arange(len(self._independent))
+        return np.flatnonzero(np.isin(self._independent, self._moving))
+
+    def column_dofs(self, columns: np.ndarray | None = None) -> np.ndarray:
+        """The dof address of each of ``columns`` (default :attr:`columns`)."""
+        return self._independent[self.columns if columns is None else columns]
+
+    def jacobian(self, qpos: np.ndarray, columns: np.ndarray | None = None) -> np.ndarray:
+        """d marker positions / d independent coordinates at ``qpos``: (3 M, len(columns)), the couplings'
+        chain rule included (``columns`` default :attr:`columns`)."""
+        cols = self.columns if columns is None else columns
+        return self._jacobian(qpos) @ self._c_matrix(qpos)[:, cols]
+
     def _active_columns(self, qpos: np.ndarray) -> np.ndarray:
         """Independent coordinates that move at least one marker (others stay where they are)."""
         jac = self._jacobian(qpos) @ self._c_matrix(qpos)
-        return np.flatnonzero(np.abs(jac).sum(axis=0) > 1e-9)
+        return np.intersect1d(np.flatnonzero(np.abs(jac).sum(axis=0) > 1e-9), self.columns)
 
     def _jacobian(self, qpos: np.ndarray) -> np.ndarray:
         m, d = self.model, self.data
@@ -273,6 +300,10 @@ class MarkerIK:
         return Reference(coords, framerate, cyclic=False, root_pos=root_pos, root_quat=root_quat,
                          forward="pelvis_tx" if "pelvis_tx" in coords else None, source=source, meta=meta,
                          linear=tuple(linear))
+
+
+def _dof_count(model: mujoco.MjModel, j: int) -> int:
+    return {int(mujoco.mjtJoint.mjJNT_FREE): 6, int(mujoco.mjtJoint.mjJNT_BALL): 3}.get(int(model.jnt_type[j]), 1)
 
 
 def solve(loaded, markers: MarkerData, marker_set=None, options: IKOptions | None = None,

@@ -16,6 +16,7 @@ Everything here works on ``qpos`` and forward kinematics only (``mj_kinematics``
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import mujoco
@@ -81,6 +82,20 @@ class QposCouplings:
         self.dep_v = np.array([r[3] for r in ordered], dtype=int)
         self.ind_v = np.array([r[4] for r in ordered], dtype=int)
         self.couplings: list[tree.JointCoupling] = [r[5] for r in ordered]
+
+    def driven_by(self, dofs) -> "QposCouplings":
+        """The constraints whose driver is one of ``dofs`` (dof addresses), or a joint such a constraint
+        drives (chains), in the same order; the others (e.g. joints locked at a value) are left out."""
+        keep, moving = [], set(int(v) for v in dofs)
+        for k in range(len(self.dep_v)):  # dependency order: a chain's driver is decided first
+            if int(self.ind_v[k]) in moving:
+                keep.append(k)
+                moving.add(int(self.dep_v[k]))
+        out = copy.copy(self)
+        for name in ("dep_q", "ind_q", "coef", "dep_v", "ind_v"):
+            setattr(out, name, getattr(self, name)[keep])
+        out.couplings = [self.couplings[k] for k in keep]
+        return out
 
     @property
     def dependent_qpos(self) -> np.ndarray:
