@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -55,6 +56,20 @@ def save_npz_atomic(path: str | Path, *, compressed: bool = True, **arrays: np.n
     with atomic_path(path) as tmp:
         (np.savez_compressed if compressed else np.savez)(tmp, **arrays)
     return Path(path)
+
+
+def check_free_space(path: str | Path, need_bytes: int, what: str) -> None:
+    """Raise :class:`MshumanError` unless the disk that holds (or will hold) ``path`` has ``need_bytes`` free;
+    ``what`` names what needs them (e.g. "one checkpoint of this run")."""
+    from mshuman.errors import MshumanError
+
+    probe = Path(path).absolute()
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    free = shutil.disk_usage(probe).free
+    if free < need_bytes:
+        raise MshumanError(f"{path}: {free / 1e6:.1f} MB free on its disk, {what} needs about "
+                           f"{need_bytes / 1e6:.0f} MB; free some space or give --out on another disk")
 
 
 def json_default(o):

@@ -34,8 +34,8 @@ from mshuman.actions import (
     make_representation,
 )
 from mshuman.actions.base import META_FILE
-from mshuman.io import read_json, save_npz_atomic
 from mshuman.errors import MshumanError
+from mshuman.io import check_free_space, read_json, save_npz_atomic
 from mshuman.training.config import TrainConfig
 from mshuman.training.envs import RunEnvs
 from mshuman.training.methods import METHODS, Stage, stage_budget
@@ -70,7 +70,9 @@ def train(config: TrainConfig, out: str | Path, *, force: bool = False, progress
     check_device(config.device)
     from mshuman.training.envs import acquire_task, release_task
 
-    release_task(config, acquire_task(config))  # a bad model or reference fails here, before the run exists
+    task = acquire_task(config)  # a bad model or reference fails here, before the run exists
+    release_task(config, task)
+    check_free_space(out, _checkpoint_need(config, task), "one checkpoint of this run")
     run = RunDirectory.create(out, force=force)
     try:
         config.save(run.path / "config.json")
@@ -85,9 +87,23 @@ def resume(run_dir: str | Path, *, progress: bool = True) -> dict:
     try:
         config = run.config().validate()
         check_device(config.device)
+        from mshuman.training.envs import acquire_task, release_task
+
+        task = acquire_task(config)
+        release_task(config, task)
+        check_free_space(run.path, _checkpoint_need(config, task), "one more checkpoint of this run")
         return _Trainer(config, run, progress).run()
     finally:
         run.unlock()
+
+
+def _checkpoint_need(config: TrainConfig, task) -> int:
+    """Bytes one checkpoint of ``config`` needs at most (the task's full observation and muscle count; a
+    stage in a smaller action space needs less): :func:`mshuman.training.sac.checkpoint_bytes`."""
+    from mshuman.training.sac import checkpoint_bytes
+
+    rows = min(config.checkpoint_freq or config.total_steps, config.total_steps)
+    return checkpoint_bytes(config.sac, int(task.observation_space.shape[0]), int(task.action_space.shape[0]), rows)
 
 
 def duration(seconds: float) -> str:

@@ -202,6 +202,20 @@ class CheckpointCallback(BaseCallback):
         self.model.after_update = None
 
 
+def checkpoint_bytes(sac_config, obs_dim: int, act_dim: int, rows: int) -> int:
+    """About how many bytes one checkpoint of SAC writes (float32): the actor's weights and Adam moments, both
+    critics with their targets and moments, and ``rows`` new replay transitions (observation, next
+    observation, action, reward, done, timeout)."""
+    def mlp(n_in: int, hidden: list[int], n_out: int) -> int:
+        sizes = [n_in, *hidden, n_out]
+        return sum((a + 1) * b for a, b in zip(sizes[:-1], sizes[1:]))
+
+    actor = mlp(obs_dim, list(sac_config.net_arch_pi), 2 * act_dim)
+    critics = 2 * mlp(obs_dim + act_dim, list(sac_config.net_arch_qf), 1)
+    params = 3 * actor + 4 * critics  # weights and two moments; critics also their targets
+    return 4 * (params + int(rows) * (2 * obs_dim + act_dim + 3))
+
+
 def next_multiple(step: int, freq: int) -> int:
     """The first multiple of ``freq`` above ``step``."""
     return int(math.floor(step / freq) + 1) * freq
