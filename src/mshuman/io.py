@@ -34,6 +34,11 @@ def atomic_path(path: str | Path, *, parents: bool = False) -> Iterator[Path]:
     try:
         yield tmp
         os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        if exc.filename is None:  # a writer that did not say which file (zip, torch, numpy streams)
+            exc.filename = str(path)
+        raise
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise

@@ -50,3 +50,18 @@ def test_train_refuses_a_disk_without_room_for_a_checkpoint(tmp_path, monkeypatc
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "0.1 MB free on its disk, one checkpoint of this run needs about" in err[0]
     assert "Traceback" not in err[0] and not out.exists()
+
+
+def test_a_failed_atomic_write_names_its_file_and_leaves_no_temporary(tmp_path):
+    import errno
+
+    from mshuman.cli import os_error_message
+    from mshuman.io import atomic_path
+
+    target = tmp_path / "model.zip"
+    with pytest.raises(OSError) as info:
+        with atomic_path(target) as tmp:
+            tmp.write_bytes(b"half")
+            raise OSError(errno.ENOSPC, "No space left on device")  # a stream writer's error: no filename
+    assert info.value.filename == str(target) and list(tmp_path.iterdir()) == []
+    assert os_error_message(info.value).startswith(f"cannot use {target}: No space left on device; free some")
