@@ -129,3 +129,25 @@ def test_pack_copies_one_policy_that_eval_loads(trained_runs, tmp_path, capsys):
         state = torch.load(z.open("policy.pth"), weights_only=True)
     assert all(not v.any() for k, v in state.items() if k.startswith(("critic.", "critic_target.")))
     assert any(v.any() for k, v in state.items() if k.startswith("actor."))
+
+
+@pytest.mark.slow
+def test_pack_on_a_full_disk_leaves_nothing_half_made(trained_runs, tmp_path, monkeypatch, capsys):
+    import errno
+    import shutil
+
+    run, _ = trained_runs("walk", "tsht")
+    real = shutil.copy2
+
+    def copy2(src, dst, *a, **k):
+        if str(dst).endswith("model.zip"):
+            raise OSError(errno.ENOSPC, "No space left on device", str(dst))
+        return real(src, dst, *a, **k)
+
+    monkeypatch.setattr(shutil, "copy2", copy2)
+    new, empty = tmp_path / "new", tmp_path / "empty"
+    empty.mkdir()
+    for out in (new, empty):
+        assert main(["pack", str(run), "--stage", "collect", "--out", str(out)]) == 2
+        assert "No space left on device" in capsys.readouterr().err
+    assert not new.exists() and empty.is_dir() and list(empty.iterdir()) == []  # the user's empty directory stays

@@ -273,6 +273,20 @@ def pack_policy(run_dir: str | Path, out: str | Path, stage: str | None = None, 
     out = Path(out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise MshumanError(f"{out} exists and is not an empty directory; give a new --out")
+    created = not out.exists()
+    try:
+        _pack_into(run, name, model_file, out, best, actor_only)
+    except BaseException:  # a full disk or a kill: no half-made policy; only what this call made goes
+        if created:
+            shutil.rmtree(out, ignore_errors=True)
+        else:
+            for child in list(out.iterdir()):
+                shutil.rmtree(child, ignore_errors=True) if child.is_dir() else child.unlink(missing_ok=True)
+        raise
+    return out
+
+
+def _pack_into(run: RunDirectory, name: str, model_file: Path, out: Path, best: bool, actor_only: bool) -> None:
     src_stage = run.stage_dir(name)
     dst_stage = out / name
     dst_stage.mkdir(parents=True, exist_ok=True)
@@ -296,7 +310,6 @@ def pack_policy(run_dir: str | Path, out: str | Path, stage: str | None = None, 
     write_json_atomic(out / "packed.json", {"from": str(run.path), "stage": name, "model": str(model_file),
                                              "stage_steps": step, "best": bool(best),
                                              "actor_only": bool(actor_only)})
-    return out
 
 
 def actor_only_model(src: Path, dst: Path) -> Path:
