@@ -56,7 +56,8 @@ def main() -> int:
         print(err, file=sys.stderr)
         return 1
     cases = [("train", lambda out: ["train", "--preset", "quick", *model, *TINY, "--out", str(out / "run")]),
-             ("analyze", lambda out: ["analyze", str(trained), "--out", str(out / "report"), "--episodes", "1"]),
+             ("analyze", lambda out: ["analyze", "--policy", "reference", *model, "--out", str(out / "report"),
+                                      "--seconds", "2"]),
              ("eval --video", lambda out: ["eval", str(trained), "--episodes", "1", "--video", str(out / "v.mp4")]),
              ("render", lambda out: ["render", *model, "--out", str(out / "m.png")]),
              ("pack", lambda out: ["pack", str(trained), "--out", str(out / "policy")])]
