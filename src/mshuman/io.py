@@ -36,8 +36,8 @@ def atomic_path(path: str | Path, *, parents: bool = False) -> Iterator[Path]:
         os.replace(tmp, path)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
-        if exc.filename is None:  # a writer that did not say which file (zip, torch, numpy streams)
-            exc.filename = str(path)
+        if exc.filename is None or str(exc.filename) == str(tmp):  # name the file the user asked for (a
+            exc.filename = str(path)  # stream writer may say nothing: zip, torch, numpy)
         raise
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -64,13 +64,17 @@ def save_npz_atomic(path: str | Path, *, compressed: bool = True, **arrays: np.n
 
 
 def check_free_space(path: str | Path, need_bytes: int, what: str) -> None:
-    """Raise :class:`MshumanError` unless the disk that holds (or will hold) ``path`` has ``need_bytes`` free;
-    ``what`` names what needs them (e.g. "one checkpoint of this run")."""
+    """Raise :class:`MshumanError` unless the disk that holds (or will hold) ``path`` is writable and has
+    ``need_bytes`` free; ``what`` names what needs them (e.g. "one checkpoint of this run")."""
     from mshuman.errors import MshumanError
 
     probe = Path(path).absolute()
     while not probe.exists() and probe != probe.parent:
         probe = probe.parent
+    if os.statvfs(probe).f_flag & os.ST_RDONLY:
+        raise MshumanError(f"{path}: the file system of {probe} is read-only; give --out on a writable one")
+    if not os.access(probe, os.W_OK):
+        raise MshumanError(f"{path}: {probe} is not writable for this user; give a path you may write (--out)")
     free = shutil.disk_usage(probe).free
     if free < need_bytes:
         raise MshumanError(f"{path}: {free / 1e6:.1f} MB free on its disk, {what} needs about "

@@ -65,3 +65,34 @@ def test_a_failed_atomic_write_names_its_file_and_leaves_no_temporary(tmp_path):
             raise OSError(errno.ENOSPC, "No space left on device")  # a stream writer's error: no filename
     assert info.value.filename == str(target) and list(tmp_path.iterdir()) == []
     assert os_error_message(info.value).startswith(f"cannot use {target}: No space left on device; free some")
+
+
+def test_check_free_space_says_read_only_first(tmp_path, monkeypatch):
+    import os
+
+    class Ro:
+        f_flag = os.ST_RDONLY
+
+    monkeypatch.setattr(os, "statvfs", lambda p: Ro())
+    with pytest.raises(MshumanError, match="is read-only; give --out on a writable one"):
+        check_free_space(tmp_path / "run", 1, "x")
+
+
+def test_a_video_on_a_read_only_disk_is_one_message(tmp_path, monkeypatch):
+    import errno
+
+    import numpy as np
+
+    from mshuman.models.rendering import write_video
+
+    real = type(tmp_path).write_bytes
+
+    def refuse(self, data):
+        if self.suffix == ".mp4":
+            raise OSError(errno.EROFS, "Read-only file system", str(self))
+        return real(self, data)
+
+    monkeypatch.setattr(type(tmp_path), "write_bytes", refuse)
+    with pytest.raises(OSError, match="Read-only") as info:
+        write_video([np.zeros((8, 8, 3), np.uint8)], tmp_path / "v.mp4")
+    assert info.value.filename == str(tmp_path / "v.mp4") and list(tmp_path.iterdir()) == []

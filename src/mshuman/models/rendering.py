@@ -83,9 +83,18 @@ def write_video(frames, path: str | Path, fps: float = 30.0) -> Path:
     """Write RGB frames to an MP4 (H.264 through imageio-ffmpeg)."""
     import imageio
 
+    from mshuman.io import atomic_path
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with imageio.get_writer(path, fps=fps, codec="libx264", quality=7, macro_block_size=8) as writer:
-        for f in frames:
-            writer.append_data(f)
+    with atomic_path(path, parents=True) as tmp:
+        tmp.write_bytes(b"")  # the directory takes a file: a read-only or full disk fails here, naming it,
+        # not inside ffmpeg (whose broken pipe names nothing)
+        try:
+            with imageio.get_writer(tmp, fps=fps, codec="libx264", quality=7, macro_block_size=8) as writer:
+                for f in frames:
+                    writer.append_data(f)
+        except (OSError, RuntimeError) as exc:
+            raise MshumanError(f"cannot write the video {path}: ffmpeg stopped ({exc.__class__.__name__}: "
+                               f"{str(exc).splitlines()[0] if str(exc) else 'no message'}); check the disk "
+                               "space and the path") from exc
     return path
