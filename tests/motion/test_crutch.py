@@ -12,7 +12,7 @@ from mshuman.envs.prosthetic_walk import ProstheticWalkEnv
 from mshuman.errors import MshumanError
 from mshuman.models import prosthesis
 from mshuman.motion.crutch import CrutchGait, crutch_gait
-from mshuman.motion.kinematics import lowest_points
+from mshuman.motion.kinematics import QposCouplings, lowest_points
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +47,11 @@ def test_only_the_arm_changes(task):
     changed = np.flatnonzero(np.abs(edited.samples - env.reference.samples).max(axis=0) > 1e-12)
     names = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j): int(m.jnt_qposadr[j]) for j in range(m.njnt)}
     changed_names = {n for n, a in names.items() if a in changed}
-    assert changed_names and {n for n in changed_names if n in arm} == changed_names & arm
+    # the changed columns are the arm's joints and the joints their equality constraints drive, no others
+    arm_dofs = [int(m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)]) for n in arm]
+    allowed = {int(m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)]) for n in arm}
+    allowed |= set(QposCouplings(m).driven_by(arm_dofs).dep_q.tolist())
+    assert changed_names & arm and set(changed.tolist()) <= allowed
     # every changed joint is one of the arm's or driven by one (none of the legs, pelvis or torso)
     assert not any(n.startswith(("hip", "knee", "ankle", "pelvis", "lumbar", "L", "T")) for n in changed_names - arm)
     assert edited.period == env.reference.period and np.array_equal(edited.advance, env.reference.advance)

@@ -100,8 +100,7 @@ class MarkerIK:
         self.coupling = QposCouplings(self.model)
         self._moving = None
         if joints is not None:
-            self._moving = np.array([int(self.model.jnt_dofadr[j]) + k for j in joints
-                                     for k in range(_dof_count(self.model, j))], dtype=int)
+            self._moving = np.flatnonzero(np.isin(self.model.dof_jntid, list(joints)))  # their dofs
         self._build_coordinates()
         if self._moving is not None:
             self.coupling = self.coupling.driven_by(self._moving)
@@ -300,10 +299,6 @@ class MarkerIK:
         return Reference(coords, framerate, cyclic=False, root_pos=root_pos, root_quat=root_quat,
                          forward="pelvis_tx" if "pelvis_tx" in coords else None, source=source, meta=meta,
                          linear=tuple(linear))
-
-
-def _dof_count(model: mujoco.MjModel, j: int) -> int:
-    return {int(mujoco.mjtJoint.mjJNT_FREE): 6, int(mujoco.mjtJoint.mjJNT_BALL): 3}.get(int(model.jnt_type[j]), 1)
 
 
 def solve(loaded, markers: MarkerData, marker_set=None, options: IKOptions | None = None,

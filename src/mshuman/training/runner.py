@@ -68,11 +68,8 @@ def train(config: TrainConfig, out: str | Path, *, force: bool = False, progress
     """
     config.validate()
     check_device(config.device)
-    from mshuman.training.envs import acquire_task, release_task
-
-    task = acquire_task(config)  # a bad model or reference fails here, before the run exists
-    release_task(config, task)
-    check_free_space(out, _checkpoint_need(config, task), "one checkpoint of this run")
+    # a bad model or reference, or a disk without room, fails here, before the run exists
+    _check_disk(config, out, "one checkpoint of this run")
     run = RunDirectory.create(out, force=force)
     try:
         config.save(run.path / "config.json")
@@ -87,23 +84,24 @@ def resume(run_dir: str | Path, *, progress: bool = True) -> dict:
     try:
         config = run.config().validate()
         check_device(config.device)
-        from mshuman.training.envs import acquire_task, release_task
-
-        task = acquire_task(config)
-        release_task(config, task)
-        check_free_space(run.path, _checkpoint_need(config, task), "one more checkpoint of this run")
+        _check_disk(config, run.path, "one more checkpoint of this run")
         return _Trainer(config, run, progress).run()
     finally:
         run.unlock()
 
 
-def _checkpoint_need(config: TrainConfig, task) -> int:
-    """Bytes one checkpoint of ``config`` needs at most (the task's full observation and muscle count; a
+def _check_disk(config: TrainConfig, path: Path | str, what: str) -> None:
+    """Build the run's task (a bad model or reference fails here) and check that ``path``'s disk is writable
+    and holds one checkpoint at most as large as the task's full observation and muscle count make it (a
     stage in a smaller action space needs less): :func:`mshuman.training.sac.checkpoint_bytes`."""
+    from mshuman.training.envs import acquire_task, release_task
     from mshuman.training.sac import checkpoint_bytes
 
-    rows = min(config.checkpoint_freq or config.total_steps, config.total_steps)
-    return checkpoint_bytes(config.sac, int(task.observation_space.shape[0]), int(task.action_space.shape[0]), rows)
+    task = acquire_task(config)
+    release_task(config, task)
+    need = checkpoint_bytes(config.sac, int(task.observation_space.shape[0]), int(task.action_space.shape[0]),
+                            min(config.checkpoint_freq, config.total_steps))
+    check_free_space(path, need, what)
 
 
 def duration(seconds: float) -> str:
