@@ -21,18 +21,20 @@ def test_layout_and_joint_groups(exo_ms):
     assert u.n_muscles == 700 and u.model.nu == 708  # the eight exo motors are not actions
     assert exo_ms.observation_space.shape == (3140 + 4 * n + 4,)  # + the exo joints in q, q̇ and their targets
     assert u.obs_normaliser.layout["bandage_elongation"] == slice(3140 + 4 * n, 3144 + 4 * n)
+    idx = exo.exo_indices(u.model, u.profile)
     q = u.reference.qpos(0.3)
-    assert not np.any(q[u._exo_q] == q[u._hum_q])  # the raw reference leaves the exo joints at zero ...
+    # the env's reference holds the exo's own columns (fitted to the cuffs): near the human angles, not equal
+    assert 0 < np.abs(q[idx.exo_qpos] - q[idx.human_qpos]).max() < 0.2
     exo_ms.reset(options={"phase": 0.4})
     target = u.obs_dict()["target_qpos"]
     cols = list(u.joints.observed_q)
-    exo_cols = [cols.index(a) for a in u._exo_q]
-    hum_cols = [cols.index(a) for a in u._hum_q]
-    np.testing.assert_allclose(u.data.qpos[u._exo_q], u.data.qpos[u._hum_q])  # ... the env starts the exo there
+    exo_cols = [cols.index(a) for a in idx.exo_qpos]
+    hum_cols = [cols.index(a) for a in idx.human_qpos]
+    np.testing.assert_allclose(u.data.qpos[idx.exo_qpos], u.reference.qpos(u.data.time)[idx.exo_qpos])  # starts there
     qref = u.reference.qpos(u.data.time + u.control_dt)
     offset, scale = qpos_normalisation(u.model, u.config.observation)
-    np.testing.assert_allclose(target[exo_cols], (qref[u._hum_q] - offset[u._exo_q]) / scale[u._exo_q], rtol=1e-5)
-    np.testing.assert_allclose(target[hum_cols], (qref[u._hum_q] - offset[u._hum_q]) / scale[u._hum_q], rtol=1e-5)
+    for c, a in ((exo_cols, idx.exo_qpos), (hum_cols, idx.human_qpos)):
+        np.testing.assert_allclose(target[c], (qref[a] - offset[a]) / scale[a], rtol=1e-5)
     assert not {j for j in exo.EXO_JOINTS} & set(u.joints.tracked_names)  # exo joints are not the human's q
     assert set(u.joints.upper_names) == set(u.profile.free_spine_joints) | {
         f"{j}_{s}" for s in "rl" for j in ("elv_angle", "shoulder_elv", "shoulder_rot", "elbow_flexion", "pro_sup",
@@ -78,3 +80,54 @@ def test_pid_tracks_the_reference_and_drags_the_passive_legs(exo_ms):
         assert np.abs(u.data.actuator_force[u._motors]).max() <= 100.0  # within the motors' torque limit
     finally:
         u.model.opt.gravity[:] = gravity
+
+
+def test_exo_reference_is_fitted_to_the_cuffs(exo_ms):
+    """The exo's reference columns minimise the bandage forces at the reference pose, from the copied angles."""
+    import mujoco
+
+    from mshuman.motion.exo_fit import copied_exo_reference
+
+    u = exo_ms.unwrapped
+    m, idx = u.model, exo.exo_indices(u.model, u.profile)
+    fit = u.reference.meta["exo_fit"]
+    fitted = u.reference.samples
+    copied = copied_exo_reference(m, u.reference, idx).samples
+    others = np.setdiff1d(np.arange(m.nq), idx.exo_qpos)
+    np.testing.assert_array_equal(fitted[:, others], copied[:, others])  # only the exo's columns change
+    ankles = [i for i, n in enumerate(idx.names) if "ankle" in n]
+    np.testing.assert_allclose(fitted[:, idx.exo_qpos[ankles]], copied[:, idx.exo_qpos[ankles]], atol=1e-9)
+    lo, hi = m.jnt_range[[m.joint(n).id for n in idx.names]].T
+    assert np.all(fitted[:, idx.exo_qpos] >= lo - 1e-12) and np.all(fitted[:, idx.exo_qpos] <= hi + 1e-12)
+    d = mujoco.MjData(m)
+    k = m.tendon_stiffness[idx.bandages]
+
+    def forces(q):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        return k * np.array([np.linalg.norm(d.site_xpos[m.site(f"{b}_exo").id] - d.site_xpos[m.site(f"{b}_human").id])
+                             for b in exo.BANDAGES])
+
+    before = np.array([forces(q) for q in copied])
+    after = np.array([forces(q) for q in fitted])
+    np.testing.assert_allclose(after / k, fit["gap_fitted_m"], atol=2e-6)  # the recorded gaps are these
+    np.testing.assert_allclose(before / k, fit["gap_copied_m"], atol=2e-6)
+    norm_before, norm_after = np.linalg.norm(before, axis=1), np.linalg.norm(after, axis=1)
+    assert np.all(norm_after <= norm_before + 1e-6)  # never worse than copying the human's angles ...
+    assert norm_after.mean() < 0.7 * norm_before.mean()  # ... and at least 30 % lower over the cycle
+    if u.loaded.name == "ms-human-700":  # the hip rotation swings the copied exo's shank cuff ~2 cm off
+        assert np.max(before[:, 1] / k[1]) > 0.015 and np.max(after / k) < 0.01
+
+
+def test_exo_fit_off_copies_the_human_angles():
+    import gymnasium as gym
+
+    env = gym.make("mshuman/ExoWalk-v0", model="myofullbody", exo_fit=False)
+    try:
+        v = env.unwrapped
+        idx = exo.exo_indices(v.model, v.profile)
+        q = v.reference.samples
+        np.testing.assert_array_equal(q[:, idx.exo_qpos], q[:, idx.human_qpos])
+        assert "exo_fit" not in v.reference.meta
+    finally:
+        env.close()

@@ -134,11 +134,15 @@ def test_exo_bodies_motors_bandages(exo_ms, ms_human):
         assert m.actuator_gear[a, 0] == 1 and m.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT
         assert m.actuator_trnid[a, 0] == name2id(m, mujoco.mjtObj.mjOBJ_JOINT, joint)
         np.testing.assert_allclose(m.actuator_ctrlrange[a], [-limits[role(joint)], limits[role(joint)]])
-    # bandages: a stiff spring-damper between a site on the bone and one on the exo cuff, rest length 0;
-    # the shank cuff has a play of shank_slack (spring dead band [0, slack])
+    # bandages: a spring-damper between a site on the bone and one on the exo cuff, rest length 0; stiff at
+    # the thigh, compliant at the shank; the shank cuff has a play of shank_slack (spring dead band [0, slack])
     ids = bandage_ids(m)
-    np.testing.assert_allclose(m.tendon_stiffness[ids], DESIGN.bandage_stiffness)
-    np.testing.assert_allclose(m.tendon_damping[ids], DESIGN.bandage_damping)
+    shank = np.array(["shank" in b for b in BANDAGES])
+    np.testing.assert_allclose(m.tendon_stiffness[ids][~shank], DESIGN.bandage_stiffness)
+    np.testing.assert_allclose(m.tendon_damping[ids][~shank], DESIGN.bandage_damping)
+    np.testing.assert_allclose(m.tendon_stiffness[ids][shank], DESIGN.shank_bandage_stiffness)
+    np.testing.assert_allclose(m.tendon_damping[ids][shank], DESIGN.shank_bandage_damping)
+    assert DESIGN.shank_bandage_stiffness < DESIGN.bandage_stiffness
     slack = [DESIGN.shank_slack if "shank" in b else 0.0 for b in BANDAGES]
     np.testing.assert_allclose(m.tendon_lengthspring[ids], np.column_stack([np.zeros(4), slack]))
     for name in BANDAGES:
@@ -218,7 +222,7 @@ def test_bandage_forces_near_zero_when_human_moves_with_exo(exo_model):
             np.testing.assert_allclose(f, m.tendon_stiffness[ix.bandages] * bandage_elongations(m, d, ix.bandages))
             shank[a, c] = d.ten_length[ix.bandages[1]]  # m: the distance of the two shank sites
             assert d.ten_length[ix.bandages[3]] == pytest.approx(shank[a, c], rel=1e-6, abs=1e-8)  # left mirrors right
-            assert np.abs(f[[1, 3]]).max() < DESIGN.bandage_stiffness * 1.5e-3  # N
+            assert np.abs(f[[1, 3]]).max() < m.tendon_stiffness[ix.bandages[1]] * 1.5e-3  # N
     np.testing.assert_allclose(shank, np.repeat(shank[:, :1], 9, axis=1), atol=1e-8)  # independent of hip, ankle
     assert shank[0, 0] < 2e-5  # straight knee: only the polynomials' constant terms (~1e-5 m)
     assert shank[:-1].max() < 1.5e-3  # m, up to 1 rad; the fitted knee's residual: MS-Human-700 1.13 mm, MyoFullBody 0.37
@@ -261,16 +265,23 @@ def test_bandage_spring_law_matches_mujoco_with_passive_human(exo_ms):
     # zero-length spring (its Jacobian, hence dl/dt and the recovered tension) is ill-defined
     apart = length >= 2e-3
     assert apart.sum() >= 10
+    k_design = np.array([DESIGN.shank_bandage_stiffness if "shank" in b else DESIGN.bandage_stiffness
+                         for b in BANDAGES])
+    b_design = np.array([DESIGN.shank_bandage_damping if "shank" in b else DESIGN.bandage_damping
+                         for b in BANDAGES])
+    k_design, b_design = (np.broadcast_to(x, apart.shape)[apart] for x in (k_design, b_design))
     force, elong, vel, spring, damper = (x[apart] for x in (force, elong, vel, spring, damper))
     assert np.isfinite(force).all()
     assert np.abs(force).max() > 20.0  # N: the exo drags the passive legs through the cuffs
     assert elong.max() > 1e-3  # m
-    np.testing.assert_allclose(spring, DESIGN.bandage_stiffness * elong, rtol=1e-6, atol=1e-6)
-    np.testing.assert_allclose(damper, DESIGN.bandage_damping * vel, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(spring, k_design * elong, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(damper, b_design * vel, rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(force, spring + damper, rtol=1e-6, atol=1e-6)
-    stretched = elong > 1e-4
-    slope = np.polyfit(elong[stretched], spring[stretched], 1)[0]
-    assert slope == pytest.approx(DESIGN.bandage_stiffness, rel=1e-6)
+    for k in np.unique(k_design):  # thigh and shank: the spring grows linearly, with the design's stiffness
+        stretched = (elong > 1e-4) & (k_design == k)
+        assert stretched.sum() >= 2
+        slope = np.polyfit(elong[stretched], spring[stretched], 1)[0]
+        assert slope == pytest.approx(k, rel=1e-6)
 
 
 def run_holding_neutral(loaded, seconds: float) -> tuple[mujoco.MjData, float]:

@@ -132,10 +132,8 @@ def reference_playback(env, cycles: float = 1.0, start_phase: float = 0.0) -> di
         d.qvel[locked_v] = 0.0
 
     is_exo = hasattr(u, "interaction_forces")
-    if is_exo:
+    if is_exo:  # the exo's tracking against its own reference columns (fitted to the cuffs, or copied)
         exo_q, _ = _joint_addresses(m, list(u.exo_joint_names))
-        aligned = [u.profile.joint_names.get(exo.EXO_JOINTS[j], exo.EXO_JOINTS[j]) for j in u.exo_joint_names]
-        aligned_q, _ = _joint_addresses(m, aligned)
     tip = _geom_ids(m, [prosthesis.CRUTCH_TIP])
     pro_foot = _geom_ids(m, prosthesis.PROSTHETIC_FOOT_GEOMS)
     floors = np.flatnonzero((m.geom_type == mujoco.mjtGeom.mjGEOM_PLANE) & (m.geom_bodyid == 0))
@@ -181,7 +179,7 @@ def reference_playback(env, cycles: float = 1.0, start_phase: float = 0.0) -> di
                 floor_penetration[k] = max(0.0, -float(dist[on_floor].min()))
         if is_exo:
             forces.append(u.interaction_forces())
-            exo_error.append(d.qpos[exo_q] - d.qpos[aligned_q])  # the human is on the reference
+            exo_error.append(d.qpos[exo_q] - ctrl_q[k + 1][exo_q])
         floor_z = float(d.geom_xpos[floors, 2].max()) if len(floors) else 0.0
         if len(tip):
             tip_height[k] = float(lowest_points(m, d, tip).min()) - floor_z
@@ -246,10 +244,12 @@ def summarise_playback(env, play: dict) -> dict:
 
 
 def check_task(task_key: str, model: str | None = None, model_dir: str | None = None, episodes: int = 3,
-               seed: int = 0, cycles: float = 1.0, progress: Callable[[str], None] | None = _stderr) -> dict:
+               seed: int = 0, cycles: float = 1.0, progress: Callable[[str], None] | None = _stderr,
+               settings: list[str] | None = None) -> dict:
     """The numbers that say whether the optimum of task ``task_key`` is walking (module docstring); a
     JSON-serialisable dict. ``episodes = 0`` skips the baselines (their keys are then None); ``progress``
-    receives a line per long part (default: stderr; None: silent)."""
+    receives a line per long part (default: stderr; None: silent); ``settings``: task settings ``KEY=VALUE``
+    (dotted keys for nested ones, as ``train --set env_kwargs.KEY=VALUE``), reported under ``settings``."""
     import gymnasium as gym
 
     import mshuman  # noqa: F401  (registers the tasks)
@@ -260,14 +260,21 @@ def check_task(task_key: str, model: str | None = None, model_dir: str | None = 
         raise MshumanError(f"episodes (--episodes) must be a whole number >= 0, got {episodes}")
     if not (math.isfinite(cycles) and cycles > 0):
         raise MshumanError(f"cycles (--cycles) must be a positive number of reference cycles, got {cycles}")
+    kwargs = {}
+    if settings:
+        from mshuman.training.config import TrainConfig
+        from mshuman.training.evaluation import task_settings
+
+        kwargs = task_settings(TrainConfig(task=task.key), list(settings)).env_kwargs
+        task.check_settings(kwargs)
     say = progress or (lambda message: None)
     say(f"check-task {task.key}: building {task.gym_id} ...")
-    env = gym.make(task.gym_id, model=model, model_dir=model_dir)
+    env = gym.make(task.gym_id, model=model, model_dir=model_dir, **kwargs)
     try:
         u = env.unwrapped
         say(f"using {u.model_note}")
         report = {"task": task.key, "gym_id": task.gym_id, "title": task.title, "model": u.loaded.name,
-                  "model_note": u.model_note, "cycles": cycles, "control_dt": u.control_dt,
+                  "model_note": u.model_note, "settings": kwargs, "cycles": cycles, "control_dt": u.control_dt,
                   "reference_period_s": _r(u.reference.period, 6), "episode_steps": int(u.max_steps)}
         say(f"playing the reference back for {cycles:g} cycle(s) ({playback_steps(u, cycles)} control steps) ...")
         report.update(summarise_playback(u, reference_playback(env, cycles)))

@@ -28,6 +28,8 @@ def register(sub) -> None:
     c.add_argument("--episodes", type=int, default=3, help="episodes of each baseline (default 3; 0 skips them)")
     c.add_argument("--seed", type=int, default=0, help="seed of the first baseline episode (default 0)")
     c.add_argument("--cycles", type=float, default=1.0, help="reference cycles played back (default 1)")
+    c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a task setting (dotted keys for nested ones, e.g. pid.kp.hip=1000 or exo_fit=false)")
     c.add_argument("--json", action="store_true", help="print the report as JSON")
     c.set_defaults(func=cmd_check_task)
 
@@ -63,6 +65,6 @@ def cmd_check_task(args) -> int:
     from mshuman.bench.tasks import check_task, format_report
 
     report = check_task(args.task, model=args.model, model_dir=args.model_dir, episodes=args.episodes,
-                        seed=args.seed, cycles=args.cycles)
+                        seed=args.seed, cycles=args.cycles, settings=args.set)
     print(json.dumps(report, indent=2) if args.json else format_report(report))
     return 0

@@ -89,13 +89,18 @@ class ExoPID:
 
     The P and D parts run at the physics rate inside MuJoCo (the exo motors become servos), the I part and
     the reference velocity feed-forward are updated once per control step. With these gains the exo follows
-    the reference cycle within 0.015 rad RMS (0.025 rad max) while dragging the passive human's legs
-    (MS-Human-700, gravity off, 1.17 s), with peak torques of about 50 N m (motor limit 100 N m).
+    its reference cycle within 0.012 rad RMS (0.041 rad max) while dragging the passive human's legs
+    (MS-Human-700, gravity off, 1.17 s), with peak torques of 34 N m (motor limit 100 N m). Twice the gains of
+    earlier versions (800/600/300 N m/rad): with the human on the reference they halve the bandage forces the
+    tracking error adds (docs/variants.md); four times the gains track worse at the 2 ms timestep.
+    A feed-forward of the exo's gravity and Coriolis torques (MuJoCo's ``qfrc_bias``) or of its inverse
+    dynamics along the reference made the forces larger, not smaller: the bandages carry part of the exo's
+    weight, so the two fight.
     """
 
-    kp: dict[str, float] = field(default_factory=lambda: {"hip": 800.0, "knee": 600.0, "ankle": 300.0})  # N m/rad
-    ki: dict[str, float] = field(default_factory=lambda: {"hip": 200.0, "knee": 150.0, "ankle": 80.0})  # N m/(rad s)
-    kd: dict[str, float] = field(default_factory=lambda: {"hip": 40.0, "knee": 30.0, "ankle": 10.0})  # N m s/rad
+    kp: dict[str, float] = field(default_factory=lambda: {"hip": 1600.0, "knee": 1200.0, "ankle": 600.0})  # N m/rad
+    ki: dict[str, float] = field(default_factory=lambda: {"hip": 400.0, "knee": 300.0, "ankle": 160.0})  # N m/(rad s)
+    kd: dict[str, float] = field(default_factory=lambda: {"hip": 80.0, "knee": 60.0, "ankle": 20.0})  # N m s/rad
     integral_limit: float = 0.2  # rad s: anti-windup bound of the integrated error
 
 
@@ -105,6 +110,7 @@ class ExoWalkConfig(WalkConfig):
 
     exo_reward: ExoReward = field(default_factory=ExoReward)
     pid: ExoPID = field(default_factory=ExoPID)
+    exo_fit: bool = True  # the exo's reference fitted to the cuffs (mshuman.motion.exo_fit); False: human angles copied
 
 
 @dataclass

@@ -61,8 +61,11 @@ class ExoWalkEnv(MuscleEnv):
     ``info["reward_terms"] = {"upper_limb_tracking": w_m exp(...), "interaction_force": −w_c ‖f‖}``.
 
     ## Starting state, episode end, info
-    As Walk; the reference of each exoskeleton joint (its start, its PID target and its ``target_qpos`` entry)
-    is that of the human joint it is aligned with.
+    As Walk. The reference of the exoskeleton joints (their start, the PID's target and their ``target_qpos``
+    entries) is the exo's own (``config.exo_fit``, default): at each reference frame the exo angles that best
+    align the four cuffs with the human's limbs on the reference (:func:`mshuman.motion.exo_fit.fit_exo_reference`;
+    the human's hip rotation, which no exo joint follows, is taken up by the hip ab/adduction and knee); with
+    ``exo_fit=False``, the angle of the human joint each exo joint is aligned with.
     ``info`` adds ``interaction_force`` (dict bandage -> N) and ``exo_tracking_error`` (rad, RMS).
 
     ## Arguments
@@ -84,8 +87,12 @@ class ExoWalkEnv(MuscleEnv):
         self._bandage_ids = idx.bandages
         self.exo_joint_names = list(idx.names)  # all exo joints, the passive hip rotation included
         self._exo_q, self._exo_v = idx.exo_qpos, idx.exo_dof
-        self._hum_q, self._hum_v = idx.human_qpos, idx.human_dof
         self._motors = idx.motors
+        # the exo's own reference columns: fitted to the cuffs (default) or copied from the human joints
+        from mshuman.motion.exo_fit import copied_exo_reference, fit_exo_reference
+
+        self.reference = (fit_exo_reference(m, self.reference, idx, name=self.loaded.name) if self.config.exo_fit
+                          else copied_exo_reference(m, self.reference, idx))
         self.pid_joint_names = [idx.names[i] for i in idx.actuated]  # the motors' joints, motor order
         self._pid_q, self._pid_v = idx.exo_qpos[idx.actuated], idx.exo_dof[idx.actuated]
         if np.any(np.isin(self._motors, self.muscle_ids)):
@@ -126,13 +133,6 @@ class ExoWalkEnv(MuscleEnv):
 
     def _task_observation(self) -> dict[str, np.ndarray]:
         return {"bandage_elongation": self.bandage_elongation()}
-
-    def _reference_table(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The reference with the exo joints' columns set to the human joints they follow."""
-        q, v = self.reference.qpos(times), self.reference.qvel(times)
-        q[:, self._exo_q] = q[:, self._hum_q]
-        v[:, self._exo_v] = v[:, self._hum_v]
-        return q, v
 
     def _initial_state(self, qpos: np.ndarray, qvel: np.ndarray, t: float) -> None:
         self._integral[:] = 0.0

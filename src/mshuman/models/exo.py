@@ -87,8 +87,13 @@ class ExoDesign:
     rotation_damping: float = 0.5  # N m s/rad: bearing friction of the passive hip rotation
     rotation_armature: float = 0.005  # kg m^2: no gearbox behind it
     # leg bandages: strap on soft tissue; 2e4 N/m deflects 5 mm under 100 N
-    bandage_stiffness: float = 2.0e4  # N/m
+    bandage_stiffness: float = 2.0e4  # N/m (the thigh cuffs; the shank cuffs too unless set below)
     bandage_damping: float = 100.0  # N s/m (~0.25 of critical for a 2 kg segment)
+    # the shank cuffs (None: as the thigh's) are compliant: they take the human's hip rotation, which no exo
+    # joint follows (MARCH has none) and which swings the flexed shank sideways, up to ~20 mm at the shank cuff
+    # on MS-Human-700's walking cycle; 2.5e3 N/m loads that by 50 N (docs/variants.md, "Compliant shank cuffs")
+    shank_bandage_stiffness: float | None = 2.5e3  # N/m
+    shank_bandage_damping: float | None = 35.0  # N s/m: the thigh's damping ratio (100 x sqrt(2.5e3 / 2e4))
     # where the bandage sites sit, m forward of the centre of the limb's cross-section at the cuff: 0 (the
     # resultant of a strap around the limb); on the skin (~0.05) the knee's screw-home rotation inside the
     # cuff (13 deg at 60 deg flexion in MS-Human-700) would read as ~6 mm of extra strap stretch
@@ -412,8 +417,11 @@ def _add_leg(spec: mujoco.MjSpec, belt, geo: _Geometry, s: str, design: ExoDesig
         body.add_site(name=f"{name}_exo", pos=geo.to_P(site) - origin, size=[0.008, 0, 0], group=3,
                       rgba=[0.2, 0.2, 1, 1])
         slack = design.shank_slack if seg == "shank" else 0.0
-        tendon = spec.add_tendon(name=name, stiffness=[design.bandage_stiffness, 0, 0],
-                                 damping=[design.bandage_damping, 0, 0], springlength=[0.0, slack],
+        k, b = design.bandage_stiffness, design.bandage_damping
+        if seg == "shank":
+            k = k if design.shank_bandage_stiffness is None else design.shank_bandage_stiffness
+            b = b if design.shank_bandage_damping is None else design.shank_bandage_damping
+        tendon = spec.add_tendon(name=name, stiffness=[k, 0, 0], damping=[b, 0, 0], springlength=[0.0, slack],
                                  limited=mujoco.mjtLimited.mjLIMITED_FALSE, width=0.004, rgba=[1.0, 0.5, 0.0, 1])
         tendon.wrap_site(f"{name}_human")
         tendon.wrap_site(f"{name}_exo")
