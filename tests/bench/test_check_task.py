@@ -46,7 +46,7 @@ def walk_report(small_model):
 
 @pytest.fixture(scope="module")
 def exo_report(small_model):
-    return _check("exo", small_model, episodes=0)
+    return _check("exo", small_model, episodes=1)
 
 
 def test_walk_playback_earns_the_maximum_every_step(walk_report):
@@ -79,7 +79,6 @@ def test_walk_baselines_are_reported_and_below_walking(walk_report):
 def test_exo_playback_reports_bandage_forces_behind_its_reward(exo_report):
     r = exo_report
     assert (KEYS | EXO_KEYS) <= set(r) and r["task"] == "exo"
-    assert r["passive_return"] is None and r["walking_beats_baselines"] is None  # episodes=0: no baselines
     per = r["bandage_force_n"]
     assert list(per) == exo.BANDAGES
     assert all(0.0 <= v["mean"] <= v["peak"] for v in per.values())
@@ -95,13 +94,20 @@ def test_exo_playback_reports_bandage_forces_behind_its_reward(exo_report):
     assert r["playback_reward_min"] <= r["playback_reward_mean"] <= 10.0
     # the exo follows under its PID: small errors, not zero (it is driven through its dynamics)
     assert 0.0 < r["exo_tracking_rms_rad"] <= r["exo_tracking_max_rad"] < 0.5
-    # with the exo's hip ab/adduction and fitted knee (measured with this check: MS-Human-700 legs -0.44 per
-    # step, 96.7 N mean, 283.5 N peak, 0.018 rad RMS; MyoFullBody -11.8, 166 N, 706 N, 0.052 rad)
+    # the exo's reference fitted to the cuffs, compliant shank cuffs (measured with this check: MS-Human-700
+    # legs 6.72 per step, 31.4 N mean, 79.5 N peak, 0.014 rad RMS; MyoFullBody 2.85, 56.5 N, 170 N, 0.035 rad)
+    assert r["bandage_force_peak_n"] < 200.0
     if "ms-human" in r["model"].lower():
-        assert r["playback_reward_mean"] > -5.0 and r["bandage_force_mean_n"] < 150.0
+        assert r["playback_reward_mean"] > 5.0 and r["bandage_force_mean_n"] < 50.0
         assert r["exo_tracking_rms_rad"] < 0.03
     else:
-        assert r["playback_reward_mean"] > -20.0 and r["bandage_force_mean_n"] < 250.0
+        assert r["playback_reward_mean"] > 2.0 and r["bandage_force_mean_n"] < 70.0
+    # the optimum is walking: the passive and random bodies score below the playback over as many steps (the
+    # legs model has no arms, so its passive body, carried by the exo, keeps the arm term's 10 per step: 230
+    # in 57 steps against the playback's 383; on MS-Human-700 passive -132 in 45 steps against 281)
+    for name in ("passive", "random"):
+        assert r[f"{name}_return"] < 0.75 * r["playback_reward_mean"] * r[f"{name}_length"]
+    assert r["walking_beats_baselines"] is True
 
 
 def test_prosthetic_playback_reports_penetration_and_crutch(small_model):
