@@ -62,7 +62,7 @@ def test_a_damaged_checkpoint_pointer_is_an_error_not_a_fresh_start(tmp_path):
 
 
 def test_a_truncated_policy_file_is_one_message(tmp_path):
-    from mshuman.training.sac import load_sac
+    from mshuman.training.algorithms import load_model_file as load_sac
 
     bad = tmp_path / "model.zip"
     bad.write_bytes(b"PK\x03\x04 not really a zip")

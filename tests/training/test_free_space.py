@@ -13,18 +13,19 @@ import pytest
 from mshuman.cli import main
 from mshuman.errors import MshumanError
 from mshuman.io import check_free_space
-from mshuman.training.config import SacConfig
-from mshuman.training.sac import checkpoint_bytes
+from mshuman.training.algorithms import ALGORITHMS
+from mshuman.training.config import SacConfig, TrainConfig
 
 Usage = namedtuple("Usage", "total used free")
 
 
 def test_checkpoint_bytes_counts_nets_moments_and_new_rows():
-    sac = SacConfig(net_arch_pi=[4], net_arch_qf=[3])
+    config = TrainConfig(sac=SacConfig(net_arch_pi=[4], net_arch_qf=[3]))
+    checkpoint_bytes = ALGORITHMS["sac"].checkpoint_bytes
     # actor 2 -> 4 -> 2x1: (2+1)*4 + (4+1)*2 = 22; one critic 3 -> 3 -> 1: (3+1)*3 + (3+1)*1 = 16, two: 32
     params = 3 * 22 + 4 * 32
-    assert checkpoint_bytes(sac, obs_dim=2, act_dim=1, rows=0) == 4 * params
-    assert checkpoint_bytes(sac, obs_dim=2, act_dim=1, rows=10) == 4 * (params + 10 * (2 * 2 + 1 + 3))
+    assert checkpoint_bytes(config, obs_dim=2, act_dim=1, rows=0) == 4 * params
+    assert checkpoint_bytes(config, obs_dim=2, act_dim=1, rows=10) == 4 * (params + 10 * (2 * 2 + 1 + 3))
 
 
 def test_check_free_space_walks_up_to_an_existing_parent(tmp_path, monkeypatch):

@@ -63,4 +63,7 @@ def test_resume_after_sigkill_continues_steps_and_replay_buffer(tmp_path):
     assert steps == sorted(set(steps))  # no evaluation counted twice
     monitors = sorted(p.name for p in (run / "collect" / "monitor").iterdir())
     assert monitors == ["env0.session1.monitor.csv", "env0.session2.monitor.csv"]
-    assert "resumed from the checkpoint at step" in (run / "train.log").read_text()
+    log = (run / "train.log").read_text()
+    assert "resumed from the checkpoint at step" in log
+    # the session's opening line counts the checkpointed steps as done (the time estimate starts from them)
+    assert f"{320 + 96} env steps in all, {killed_at} done" in log

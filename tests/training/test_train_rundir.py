@@ -1,7 +1,6 @@
 """A run never overwrites what it should not: non-empty directories are refused unless --resume/--force."""
 
 import json
-from pathlib import Path
 
 import pytest
 

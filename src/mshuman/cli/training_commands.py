@@ -27,6 +27,10 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--n-envs", type=int, default=None, metavar="K", help="parallel environments")
     p.add_argument("--device", default=None, help="torch device: auto | cpu | cuda")
+    p.add_argument("--backend", default=None, choices=["cpu", "warp"],
+                   help="physics of the training envs: cpu (MuJoCo, the preset's worker processes) or warp "
+                        "(--n-envs worlds batched on MuJoCo Warp; Walk only; docs/gpu.md)")
+    p.add_argument("--warp-device", default=None, help="Warp device of --backend warp: cuda (default) | cuda:N | cpu")
     p.add_argument("--train-freq", type=int, default=None, help="env steps between SAC updates")
     p.add_argument("--gradient-steps", type=int, default=None, help="gradient steps per update")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -111,6 +115,23 @@ def _overrides(args) -> list[str]:
         value = getattr(args, opt, None)
         if value is not None:
             sets.append(f"{key}={json.dumps(value)}")
+    backend = getattr(args, "backend", None)
+    if backend in ("cpu", "warp"):
+        for item in args.set:
+            key, _, value = item.partition("=")
+            if key.strip() == "vec_env" and (value.strip().strip('"\'') == "warp") != (backend == "warp"):
+                from mshuman.errors import MshumanError
+
+                raise MshumanError(f"--backend {backend} and --set {item.strip()} disagree; give one of them "
+                                   "(--backend warp is vec_env=warp, --backend cpu one of dummy, subproc)")
+    if backend == "warp":
+        sets.append('vec_env="warp"')
+    if getattr(args, "warp_device", None) is not None:
+        if getattr(args, "backend", None) != "warp":
+            from mshuman.errors import MshumanError
+
+            raise MshumanError("--warp-device applies to --backend warp only; add --backend warp")
+        sets.append(f"warp_device={json.dumps(args.warp_device)}")
     if getattr(args, "train_freq", None) is not None or getattr(args, "gradient_steps", None) is not None:
         sets.append("sac.env_steps_per_update=null")  # the explicit SB3 schedule replaces the per-env-step one
     return sets + list(args.set)

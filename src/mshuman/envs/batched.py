@@ -566,6 +566,43 @@ class WarpWalkVecEnv:
                 self.timings["task_s"] += time.perf_counter() - t_task
         return self._obs.clone(), reward.to(torch.float32), terminated, truncated, info
 
+    # ---- checkpoints -------------------------------------------------------------------------------
+    _STATE_ARRAYS = ("qpos", "qvel", "act", "ctrl", "qacc_warmstart", "time")
+
+    def get_world_states(self) -> dict:
+        """Everything the next steps depend on, as CPU numpy arrays: each world's integration state (qpos,
+        q̇, activations, controls, the solver's warm start, time), its episode clock and the reset draws'
+        generator. :meth:`set_world_states` puts it back (a checkpoint's exact resume)."""
+        self._synchronize()
+        d = self.dw
+        state = {name: getattr(d, name).numpy().copy() for name in self._STATE_ARRAYS}
+        # copies: on a CPU device .numpy() shares the tensors' memory, which later steps change in place
+        state.update(t0=self._t0.cpu().numpy().copy(), t=self._t.cpu().numpy().copy(),
+                     steps=self._steps.cpu().numpy().copy(), generator=self._gen.get_state().cpu().numpy().copy(),
+                     n_envs=self.n_envs)
+        return state
+
+    def set_world_states(self, state: dict) -> None:
+        """Restore :meth:`get_world_states`: the arrays are written back, the derived quantities (actuator
+        force, length, velocity ...) recomputed by ``forward``, and the next control time's reference recomputed."""
+        if int(state.get("n_envs", -1)) != self.n_envs:
+            raise MshumanError(f"the saved batched state holds {state.get('n_envs')} worlds, this env has {self.n_envs}")
+        with self._on_device():
+            for name in self._STATE_ARRAYS:
+                view = self._wp.to_torch(getattr(self.dw, name))
+                view.copy_(torch.as_tensor(state[name], device=self.device).reshape(view.shape))
+            self._overflow.zero_()
+            self._qfrc_applied.zero_()
+            f64 = {"dtype": torch.float64, "device": self.device}
+            self._t0.copy_(torch.as_tensor(state["t0"], **f64))
+            self._t.copy_(torch.as_tensor(state["t"], **f64))
+            self._steps.copy_(torch.as_tensor(state["steps"], dtype=torch.long, device=self.device))
+            self._gen.set_state(torch.as_tensor(state["generator"], dtype=torch.uint8))
+            self._ref_next = self.reference(self._t + self.control_dt)
+            self._mjw.forward(self.mw, self.dw)
+            obs, _ = self.terms.observation(self.state, self.reference.phase(self._t), *self._ref_next)
+            self._obs.copy_(obs)
+
     def close(self) -> None:
         """Free the Warp buffers (the template env stays usable)."""
         self._graph = None
@@ -629,6 +666,13 @@ class SB3WarpVecEnv(_sb3_vec_env_base()):
 
     def close(self) -> None:
         self.env.close()
+
+    def get_world_states(self) -> dict:
+        """The batched env's :meth:`WarpWalkVecEnv.get_world_states` (what a checkpoint saves for exact resume)."""
+        return self.env.get_world_states()
+
+    def set_world_states(self, state: dict) -> None:
+        self.env.set_world_states(state)
 
     def get_attr(self, attr_name: str, indices=None) -> list:
         return [getattr(self.env.template, attr_name)] * len(self._get_indices(indices))

@@ -41,6 +41,7 @@ from mshuman.errors import MshumanError
 from mshuman.settings import AT_LEAST_ONE, FRACTION, NON_NEGATIVE, POSITIVE, check_fields
 
 PRESETS = ("paper", "quick")
+VEC_ENVS = ("dummy", "subproc", "warp")  # how the training envs run (mshuman.training.envs.RunEnvs)
 LR_SCHEDULES = ("constant", "linear")
 
 
@@ -111,6 +112,7 @@ class TrainConfig:
 
     task: str = "walk"  # walk | exo | prosthetic
     method: str = "tsht"  # tsht | e2e | sar | sar-ours (mshuman.training.methods)
+    algo: str = "sac"  # learning algorithm of every stage (mshuman.training.algorithms.ALGORITHMS)
     preset: str = "paper"
     collect_steps: int = 15_000_000  # M: first stage (e2e trains one stage of M + N)
     train_steps: int = 20_000_000  # N: second stage
@@ -121,7 +123,8 @@ class TrainConfig:
     env_id: str | None = None  # Gymnasium id; None: the task's (TASKS)
     env_kwargs: dict[str, Any] = field(default_factory=dict)  # extra gymnasium.make keywords (task config fields)
     n_envs: int = 1  # parallel environments
-    vec_env: str = "dummy"  # dummy (one process) | subproc (one process per env)
+    vec_env: str = "dummy"  # dummy (one process) | subproc (one process per env) | warp (n_envs worlds, MuJoCo Warp)
+    warp_device: str = "cuda"  # Warp device of vec_env = warp: cuda | cuda:N | cpu (Warp's CPU device, slow)
     device: str = "auto"  # torch device of SAC: auto | cpu | cuda
     torch_threads: int = 0  # torch CPU threads (0: torch's default; 1 avoids thread thrashing on busy CPUs)
     action_mapping: str = "affine"  # per-muscle/cluster action -> excitation: affine (a+1)/2 | sigmoid 5(a-0.5)
@@ -204,6 +207,9 @@ class TrainConfig:
             raise MshumanError(f"env_kwargs must be a table of task settings, got {self.env_kwargs!r}")
         if self.env_id is None:
             TASKS[self.task].check_settings(self.env_kwargs)
+        from mshuman.training.algorithms import algorithm
+
+        algorithm(self.algo)
         if self.method not in METHODS:
             raise MshumanError(f"unknown method {self.method!r}; choose one of {', '.join(METHODS)}")
         if self.latent.kind not in LATENT_KINDS:
@@ -218,8 +224,16 @@ class TrainConfig:
                 raise MshumanError(f"{name} must be at least 1 env step, got {getattr(self, name)}")
         if self.n_envs < 1:
             raise MshumanError(f"n_envs must be >= 1, got {self.n_envs}")
-        if self.vec_env not in ("dummy", "subproc"):
-            raise MshumanError(f"vec_env must be dummy or subproc, got {self.vec_env!r}")
+        if self.vec_env not in VEC_ENVS:
+            raise MshumanError(f"vec_env must be one of {', '.join(VEC_ENVS)}, got {self.vec_env!r}")
+        if self.vec_env == "warp":
+            walk = TASKS["walk"].gym_id
+            if self.task != "walk" or self.gym_id != walk:
+                raise MshumanError(f"the warp backend (vec_env = warp) runs {walk} only; {self.gym_id} is CPU-only "
+                                   "(the exoskeleton's PID and bandage forces and the prosthesis' task terms have no "
+                                   "batched version): train it with vec_env subproc or dummy")
+            if not isinstance(self.warp_device, str) or not self.warp_device.split(":")[0] in ("cuda", "cpu"):
+                raise MshumanError(f"warp_device must be cuda, cuda:N or cpu, got {self.warp_device!r}")
         if self.sac.train_freq < 1:
             raise MshumanError(f"sac.train_freq must be >= 1 env step, got {self.sac.train_freq}")
         if self.sac.env_steps_per_update is not None:

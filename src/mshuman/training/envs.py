@@ -131,7 +131,10 @@ def check_worker_memory(n_envs: int, available_gb: float | None = None) -> None:
 class RunEnvs:
     """The training and evaluation tasks of one run; tasks are made once and re-wrapped per stage.
 
-    With ``vec_env = "subproc"`` each training env lives in its own process and is made there.
+    With ``vec_env = "subproc"`` each training env lives in its own process and is made there. With
+    ``vec_env = "warp"`` the ``n_envs`` training envs are the worlds of one
+    :class:`~mshuman.envs.batched.WarpWalkVecEnv` on ``warp_device`` (built once, its kernels compiled once),
+    each stage's representation decoding batched actions; evaluation and recording stay on the CPU task.
     """
 
     def __init__(self, config):
@@ -139,6 +142,17 @@ class RunEnvs:
         self._train_bases: list[StepTimer] | None = None
         self._eval_base: gym.Env | None = None
         self._vec = None
+        self._warp = None
+
+    def warp_env(self):
+        """The run's batched Walk env (vec_env = warp), built on first use from the run's own task."""
+        if self._warp is None:
+            from mshuman.envs.batched import WarpWalkVecEnv
+
+            cfg = self.config
+            template = make_task(cfg).unwrapped  # the task's model, reference and settings, as on the CPU
+            self._warp = WarpWalkVecEnv(cfg.n_envs, template=template, device=cfg.warp_device, seed=cfg.seed)
+        return self._warp
 
     def eval_task(self) -> gym.Env:
         """The task used for evaluation and recording (one env, no Monitor)."""
@@ -153,7 +167,16 @@ class RunEnvs:
         cfg = self.config
         monitor_dir.mkdir(parents=True, exist_ok=True)
         files = [str(monitor_dir / f"env{i}.session{session}") for i in range(cfg.n_envs)]
-        if cfg.vec_env == "subproc" and cfg.n_envs > 1:
+        if cfg.vec_env == "warp":
+            from stable_baselines3.common.vec_env import VecMonitor
+
+            from mshuman.actions import load_representation
+            from mshuman.envs.batched import SB3WarpVecEnv
+
+            batched = self.warp_env()
+            rep = load_representation(batched.template, str(rep_dir))
+            self._vec = VecMonitor(SB3WarpVecEnv(batched, rep), filename=str(monitor_dir / f"warp.session{session}"))
+        elif cfg.vec_env == "subproc" and cfg.n_envs > 1:
             check_worker_memory(cfg.n_envs)
             fns = [partial(_stage_env, cfg.to_dict(), str(rep_dir), f) for f in files]
             self._vec = SubprocVecEnv(fns, start_method="spawn")
@@ -164,8 +187,19 @@ class RunEnvs:
             self._vec = DummyVecEnv(fns)
         return self._vec
 
+    def describe(self) -> str:
+        """Where the training envs run, for the log: "2 worker processes", "4096 worlds on MuJoCo Warp (cuda)"."""
+        cfg = self.config
+        if cfg.vec_env == "warp":
+            return f"{cfg.n_envs} worlds batched on MuJoCo Warp ({cfg.warp_device})"
+        if cfg.vec_env == "subproc" and cfg.n_envs > 1:
+            return f"{cfg.n_envs} worker processes"
+        return f"{cfg.n_envs} env{'s' if cfg.n_envs > 1 else ''} in this process"
+
     def step_time_s(self) -> float:
         """Wall time spent in the training tasks' ``step`` so far (all stages, all envs; s)."""
+        if self._warp is not None:
+            return float(self._warp.timings["physics_s"] + self._warp.timings["task_s"])
         if self._train_bases is not None:
             return sum(b.step_time_s for b in self._train_bases)
         if self._vec is not None:
@@ -177,8 +211,8 @@ class RunEnvs:
 
     def close(self) -> None:
         """Close worker processes; give the tasks back to the process's pool."""
-        if self._vec is not None and self.config.vec_env == "subproc":
-            self._vec.close()
+        if self._vec is not None and self.config.vec_env in ("subproc", "warp"):
+            self._vec.close()  # worker processes; the Warp buffers
         for env in [b.env for b in self._train_bases or []] + ([self._eval_base] if self._eval_base else []):
             release_task(self.config, env)
-        self._train_bases, self._eval_base, self._vec = None, None, None
+        self._train_bases, self._eval_base, self._vec, self._warp = None, None, None, None

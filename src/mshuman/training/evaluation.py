@@ -319,7 +319,9 @@ def load_policy(run_dir: str | Path, stage: str | None = None, device: str = "cp
         config.env_kwargs = {**config.env_kwargs, **env_kwargs}
     task = make_task(config)
     env = load_representation(task, run.stage_dir(name) / "representation")
-    sac = _load_sac(model_path, device)
+    from mshuman.training.algorithms import load_model_file
+
+    sac = load_model_file(model_path, config.algo, device=device)
     if sac.action_space.shape != env.action_space.shape:
         raise MshumanError(f"{model_path}: the policy acts in {sac.action_space.shape}, the representation in "
                            f"{env.action_space.shape}")
@@ -341,12 +343,6 @@ def task_settings(config, items: list[str]):
     from mshuman.training.config import apply_overrides
 
     return apply_overrides(config, [f"env_kwargs.{item}" for item in items])
-
-
-def _load_sac(path: Path, device: str = "cpu"):
-    from mshuman.training.sac import load_sac
-
-    return load_sac(path, device=device)
 
 
 def evaluate_run(run_dir: str | Path, episodes: int = 5, seed: int = 0, video: str | Path | None = None,

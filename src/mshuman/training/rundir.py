@@ -185,11 +185,12 @@ class RunDirectory:
         return ReplayStore(self.checkpoint_root(stage) / "replay")
 
     def save_checkpoint(self, stage: str, step: int, model, state: dict, keep: int = 1, save_extra=None,
-                        replay_upto: int = -1) -> tuple[Path, int]:
+                        replay_upto: int = -1, replay: bool = True) -> tuple[Path, int]:
         """Model, the replay rows added since the last checkpoint, ``save_extra(dir)``'s files (the observation
         statistics) and ``state`` (plus ``replay_seq``) into ``checkpoints/step_<step>/``, then point
         ``latest.json`` at it and remove older checkpoints (keeping ``keep``). ``replay_upto``: the replay file
-        the previous checkpoint holds (-1: none). Returns the checkpoint's directory and replay file."""
+        the previous checkpoint holds (-1: none); ``replay`` False: an on-policy model, no replay buffer (the
+        replay file is then -1). Returns the checkpoint's directory and replay file."""
         root = self.checkpoint_root(stage)
         d = root / f"step_{step:012d}"
         d.mkdir(parents=True, exist_ok=True)
@@ -197,7 +198,8 @@ class RunDirectory:
             save_extra(d)
         save_model_atomic(model, d / "model.zip")
         rows = int(model.num_timesteps) // int(model.n_envs)  # SB3 adds one row of n_envs transitions per step
-        state = {**state, "replay_seq": self.replay_store(stage).save(model.replay_buffer, rows, replay_upto)}
+        seq = self.replay_store(stage).save(model.replay_buffer, rows, replay_upto) if replay else -1
+        state = {**state, "replay_seq": seq}
         write_json_atomic(d / "state.json", state)
         verify_checkpoint(d)  # the previous checkpoint stays the latest until this one reads back whole
         write_json_atomic(root / "latest.json", {"dir": d.name, "step": step})

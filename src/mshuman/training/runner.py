@@ -36,6 +36,7 @@ from mshuman.actions import (
 from mshuman.actions.base import META_FILE
 from mshuman.errors import MshumanError
 from mshuman.io import check_free_space, read_json, save_npz_atomic
+from mshuman.training.algorithms import algorithm
 from mshuman.training.config import TrainConfig
 from mshuman.training.envs import RunEnvs
 from mshuman.training.methods import METHODS, Stage, stage_budget
@@ -45,10 +46,7 @@ from mshuman.training.sac import (
     CheckpointCallback,
     EvalCallback,
     ProgressCallback,
-    TimedSAC,
-    learning_rate,
     load_normalizer,
-    load_sac,
     restore_sampling_state,
     save_sampling_state,
     next_multiple,
@@ -68,6 +66,7 @@ def train(config: TrainConfig, out: str | Path, *, force: bool = False, progress
     """
     config.validate()
     check_device(config.device)
+    check_backend(config)
     # a bad model or reference, or a disk without room, fails here, before the run exists
     _check_disk(config, out, "one checkpoint of this run")
     run = RunDirectory.create(out, force=force)
@@ -84,6 +83,7 @@ def resume(run_dir: str | Path, *, progress: bool = True) -> dict:
     try:
         config = run.config().validate()
         check_device(config.device)
+        check_backend(config)
         _check_disk(config, run.path, "one more checkpoint of this run")
         return _Trainer(config, run, progress).run()
     finally:
@@ -93,14 +93,14 @@ def resume(run_dir: str | Path, *, progress: bool = True) -> dict:
 def _check_disk(config: TrainConfig, path: Path | str, what: str) -> None:
     """Build the run's task (a bad model or reference fails here) and check that ``path``'s disk is writable
     and holds one checkpoint at most as large as the task's full observation and muscle count make it (a
-    stage in a smaller action space needs less): :func:`mshuman.training.sac.checkpoint_bytes`."""
+    stage in a smaller action space needs less): the algorithm's ``checkpoint_bytes``."""
     from mshuman.training.envs import acquire_task, release_task
-    from mshuman.training.sac import checkpoint_bytes
 
     task = acquire_task(config)
     release_task(config, task)
-    need = checkpoint_bytes(config.sac, int(task.observation_space.shape[0]), int(task.action_space.shape[0]),
-                            min(config.checkpoint_freq, config.total_steps))
+    need = algorithm(config.algo).checkpoint_bytes(config, int(task.observation_space.shape[0]),
+                                                   int(task.action_space.shape[0]),
+                                                   min(config.checkpoint_freq, config.total_steps))
     check_free_space(path, need, what)
 
 
@@ -111,6 +111,22 @@ def duration(seconds: float) -> str:
     if seconds < 5400:
         return f"{seconds / 60:.0f} min"
     return f"{seconds / 3600:.1f} h" if seconds < 172_800 else f"{seconds / 86_400:.1f} days"
+
+
+def check_backend(config: TrainConfig) -> None:
+    """With ``vec_env = warp``: MuJoCo Warp importable and ``warp_device`` one of its devices (an explicit
+    device that is not there is an error, not a fall back)."""
+    if config.vec_env != "warp":
+        return
+    from mshuman.envs.batched import import_warp
+
+    wp, _ = import_warp()
+    try:
+        wp.get_device(config.warp_device)
+    except (ValueError, RuntimeError) as exc:
+        found = ", ".join(str(d) for d in wp.get_devices())
+        raise MshumanError(f"warp_device {config.warp_device!r}: Warp has no such device (found: {found}); give "
+                           "--warp-device cpu (Warp's CPU device: slow, for tests) or run on a CUDA GPU") from exc
 
 
 def check_device(device: str) -> str:
@@ -153,6 +169,7 @@ class _Trainer:
     def __init__(self, config: TrainConfig, run: RunDirectory, progress: bool):
         self.config, self.run_dir, self.progress = config, run, progress
         self.method = METHODS[config.method]
+        self.algo = algorithm(config.algo)
         state = run.read_json("progress.json") or {
             "done": [], "sessions": 0, "wall_time_s": 0.0, "timers": dict.fromkeys(TIMER_KEYS, 0.0),
             "episodes": 0, "stages": {}, "resumes": [], "eval_env_steps": 0,
@@ -195,6 +212,23 @@ class _Trainer:
         self.run_dir.write_json("progress.json", self.state)
         self.wall_before, self.t_start = self.state["wall_time_s"], time.perf_counter()
 
+    def steps_done(self) -> int:
+        """Env steps already taken: finished stages plus the checkpointed part of an unfinished one."""
+        done = sum(s["env_steps"] for s in self.state["stages"].values())
+        for stage in self.method.stages:
+            if stage.name not in self.state["stages"]:
+                ckpt = self.run_dir.latest_checkpoint(stage.name)
+                done += int(read_json(ckpt / "state.json", dict).get("step", 0)) if ckpt is not None else 0
+        return done
+
+    def restart_bar(self, step: int) -> None:
+        """Measure the bar's rate and time left from ``step`` on (a stage's start or its resumed checkpoint),
+        so a resumed run or a second stage is not credited with steps taken before."""
+        if self.bar is not None:
+            self.bar.reset(total=self.total_steps)
+            self.bar.initial = self.bar.n = step
+            self.bar.refresh()
+
     # ---- the run ----------------------------------------------------------------------------------------
     def run(self) -> dict:
         from tqdm import tqdm
@@ -205,7 +239,7 @@ class _Trainer:
         if all(key in self.state["done"] for key, _, _ in steps) and previous.get("complete"):
             self.say(f"{self.run_dir.path}: run already complete")
             return previous
-        done_steps = sum(s["env_steps"] for s in self.state["stages"].values())
+        done_steps = self.steps_done()
         total = sum(effective_budget(cfg, s) for s in self.method.stages)
         self.total_steps, self.rate_from = total, (done_steps, time.perf_counter())  # the log's time estimate
         self.bar = tqdm(total=total, initial=done_steps, unit="step", disable=not self.progress,
@@ -269,16 +303,6 @@ class _Trainer:
             rep.save(rep_dir)
         return rep_dir
 
-    def new_model(self, vec, budget: int, seed: int) -> TimedSAC:
-        s, cfg = self.config.sac, self.config
-        train_freq, gradient_steps = cfg.update_schedule()
-        return TimedSAC(
-            "MlpPolicy", vec, learning_rate=learning_rate(s), buffer_size=int(min(s.buffer_size, budget + cfg.n_envs)),
-            learning_starts=s.learning_starts, batch_size=s.batch_size, tau=s.tau, gamma=s.gamma,
-            train_freq=(train_freq, "step"), gradient_steps=gradient_steps, ent_coef=s.ent_coef,
-            policy_kwargs={"net_arch": {"pi": list(s.net_arch_pi), "qf": list(s.net_arch_qf)}},
-            seed=seed, device=cfg.device, verbose=0)
-
     def run_stage(self, stage: Stage, offset: int) -> None:
         from stable_baselines3.common.callbacks import CallbackList
         from stable_baselines3.common.logger import configure
@@ -296,21 +320,23 @@ class _Trainer:
         normalize = vec.normalize_obs if cfg.normalize_obs else (lambda o: o)
         if ckpt is not None:
             cstate = read_json(ckpt / "state.json", dict)
-            model = load_sac(ckpt / "model.zip", env=vec, device=cfg.device, force_reset=False)
+            model = self.algo.load(ckpt / "model.zip", env=vec, device=cfg.device, force_reset=False)
             replay_seq = cstate.get("replay_seq")
-            if replay_seq is None:  # a checkpoint of an earlier version: the whole buffer pickled by SB3
+            if not self.algo.off_policy:
+                replay_seq = -1
+            elif replay_seq is None:  # a checkpoint of an earlier version: the whole buffer pickled by SB3
                 model.load_replay_buffer(str(ckpt / "replay_buffer.pkl"))
                 replay_seq = -1
             else:
                 run.replay_store(stage.name).load_into(model.replay_buffer, int(replay_seq))
             if not restore_sampling_state(model, vec, ckpt):  # exact: as if never interrupted
                 model.set_random_seed(cfg.seed + 1000 * stage_index + 7919 * self.session)
-                model._last_obs = None  # an earlier checkpoint: new episodes in every env
+                model.start_new_episodes()  # an earlier checkpoint: new episodes in every env
             self.evals = cstate["evals"]
             self.timers = dict(cstate["timers"])
             self.wall_before, self.t_start = float(cstate["wall_time_s"]), time.perf_counter()
             episodes_before = int(cstate["episodes_before"])
-            buffer_n = int(model.replay_buffer.size() * cfg.n_envs)
+            buffer_n = self.replay_size(model)
             self.state["resumes"].append({"session": self.session, "stage": stage.name, "step": model.num_timesteps,
                                           "replay_buffer": buffer_n})
             run.write_evals(self.evals)
@@ -318,14 +344,15 @@ class _Trainer:
                      f"(replay buffer {buffer_n} transitions)")
         else:
             replay_seq = -1
-            model = self.new_model(vec, budget, seed=cfg.seed + 1000 * stage_index)
+            model = self.algo.build(cfg, vec, budget, cfg.seed + 1000 * stage_index)
             episodes_before = int(self.state["episodes"])
             self.evals = [r for r in self.evals if r["stage"] != stage.name]  # rows of a killed, uncheckpointed try
             self.say(f"{stage.name}: SAC on '{stage.representation}' ({model.action_space.shape[0]} actions, "
-                     f"{model.observation_space.shape[0]} observations) for {budget} env steps")
+                     f"{model.observation_space.shape[0]} observations) for {budget} env steps on {self.envs.describe()}")
         model.set_logger(configure(str(sdir / "tb"), ["tensorboard"]))
         start_step = int(model.num_timesteps)
         self.rate_from = (offset + start_step, time.perf_counter())
+        self.restart_bar(offset + start_step)
         sim0 = self.envs.step_time_s()
         eval_seed = EVAL_SEED + 1000 * cfg.seed
         stage_timers = {"evaluation": 0.0, "checkpoints": 0.0}
@@ -366,7 +393,7 @@ class _Trainer:
             _, replay["seq"] = run.save_checkpoint(stage.name, int(model.num_timesteps), model, state,
                                                    save_extra=lambda d: (save_normalizer(vec, d),
                                                                          save_sampling_state(model, vec, d)),
-                                                   replay_upto=replay["seq"])
+                                                   replay_upto=replay["seq"], replay=self.algo.off_policy)
             stage_timers["checkpoints"] += time.perf_counter() - t
             run.log(f"checkpoint {stage.name} @ {model.num_timesteps} ({time.perf_counter() - t:.1f} s)")
 
@@ -393,14 +420,14 @@ class _Trainer:
         self.state["stages"][stage.name] = {
             "representation": stage.representation, "action_dim": int(model.action_space.shape[0]),
             "obs_dim": int(model.observation_space.shape[0]), "env_steps": n_steps, "budget": budget,
-            "episodes": int(model._episode_num), "replay_buffer_size": int(model.replay_buffer.size() * cfg.n_envs),
-            "gradient_steps": int(model._n_updates), "max_eval_return": max(stage_evals) if stage_evals else None,
+            "episodes": model.episodes, "replay_buffer_size": self.replay_size(model),
+            "gradient_steps": model.gradient_steps_done, "max_eval_return": max(stage_evals) if stage_evals else None,
             "final_eval_return": stage_evals[-1] if stage_evals else None,
             # env steps per second of SB3's learn loop alone (sampling with the workers, updates), last session
             "training_env_steps_per_s": session_steps / learn_s if learn_s > 0 else None,
             "update_to_data_ratio": cfg.update_to_data_ratio,
         }
-        self.state["episodes"] = episodes_before + int(model._episode_num)
+        self.state["episodes"] = episodes_before + model.episodes
         if self.bar is not None:
             self.bar.n = offset + n_steps
             self.bar.refresh()
@@ -409,7 +436,11 @@ class _Trainer:
         self.save_state()
         run.drop_checkpoints(stage.name)
 
-    def current_timers(self, model: TimedSAC, sim0: float, stage_timers: dict) -> dict:
+    def replay_size(self, model) -> int | None:
+        """Transitions in the model's replay buffer (None for an on-policy algorithm, which keeps none)."""
+        return int(model.replay_buffer.size() * self.config.n_envs) if self.algo.off_policy else None
+
+    def current_timers(self, model, sim0: float, stage_timers: dict) -> dict:
         """Timers of completed work plus the running stage's (this session's part)."""
         t = dict(self.timers)
         t["simulation"] += self.envs.step_time_s() - sim0
@@ -424,7 +455,7 @@ class _Trainer:
         first = self.method.stages[0]
         t = time.perf_counter()
         env = load_representation(self.envs.eval_task(), self.representation_dir(first))
-        sac = load_sac(run.stage_dir(first.name) / "model.zip", device=cfg.device)
+        sac = self.algo.load(run.stage_dir(first.name) / "model.zip", device=cfg.device)
         normalize = load_normalizer(run.stage_dir(first.name))
         sac.set_random_seed(RECORD_SEED + 1000 * cfg.seed)  # the stochastic policy's draws: the same after a resume
         rec = record_activations(env, lambda o, det: sac.predict(normalize(o), deterministic=det)[0], cfg.record.steps,

@@ -1,8 +1,8 @@
-"""stable-baselines3 SAC with timers, and the callbacks of a stage: progress bar, evaluation, checkpoints.
+"""The stable-baselines3 pieces of a stage: learning-rate schedule, observation normalisation, the callbacks
+(progress bar, evaluation, checkpoints) and the sampling state that makes a resume exact.
 
-:class:`TimedSAC` is SB3's ``SAC`` unchanged except that it times its gradient updates (``train``) and its
-rollout collection, and calls ``after_update`` right after each update: checkpoints are written there, so a
-checkpoint always holds the policy and a replay buffer with every transition collected so far (SB3's
+Checkpoints are written from the model's ``after_update`` hook (:class:`mshuman.training.algorithms.Timed`),
+so a checkpoint always holds the policy and a replay buffer with every transition collected so far (SB3's
 ``CheckpointCallback`` saves mid-rollout, one transition before the buffer has it).
 """
 
@@ -15,7 +15,6 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 
 from mshuman.errors import MshumanError
@@ -76,51 +75,6 @@ def load_normalizer(directory: Path) -> Callable[[np.ndarray], np.ndarray]:
                            "from an earlier checkpoint or retrain the stage") from exc
 
 
-def load_sac(path: str | Path, **kwargs) -> TimedSAC:
-    """``TimedSAC.load(path, **kwargs)``; a damaged or foreign file is one :class:`MshumanError` naming it."""
-    import zipfile
-
-    path = Path(path)
-    if not path.is_file():
-        raise MshumanError(f"{path}: no such model file; give a run directory of `mshuman train`")
-    try:
-        return TimedSAC.load(str(path), **kwargs)
-    except (zipfile.BadZipFile, OSError, EOFError, KeyError, ValueError, RuntimeError, pickle.UnpicklingError) as exc:
-        raise MshumanError(f"cannot load the policy {path}: {type(exc).__name__}: {exc}; the file is damaged or not "
-                           "an SB3 SAC model — restore it from a copy, use the stage's best/ or an earlier "
-                           "checkpoint, or retrain the stage") from exc
-
-
-class TimedSAC(SAC):
-    """SB3 SAC that accumulates ``update_time_s`` and ``rollout_time_s`` (s) and calls ``after_update``."""
-
-    def __init__(self, *args, **kwargs):
-        self.update_time_s = 0.0
-        self.rollout_time_s = 0.0
-        self.after_update: Callable[[], None] | None = None
-        super().__init__(*args, **kwargs)
-
-    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
-        t = time.perf_counter()
-        super().train(gradient_steps, batch_size)
-        self.update_time_s += time.perf_counter() - t
-        if self.after_update is not None:
-            self.after_update()
-
-    def collect_rollouts(self, *args, **kwargs):
-        t = time.perf_counter()
-        out = super().collect_rollouts(*args, **kwargs)
-        self.rollout_time_s += time.perf_counter() - t
-        return out
-
-    def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "after_update", "update_time_s", "rollout_time_s"]
-
-    def will_update(self) -> bool:
-        """Whether SB3's loop runs ``train`` after the current rollout."""
-        return self.num_timesteps > self.learning_starts and self.gradient_steps != 0
-
-
 class ProgressCallback(BaseCallback):
     """A tqdm bar over the whole run: env steps, episodes, mean training return, steps per second."""
 
@@ -144,7 +98,7 @@ class ProgressCallback(BaseCallback):
         infos = list(self.model.ep_info_buffer or [])[-20:]
         ret = float(np.mean([e["r"] for e in infos])) if infos else float("nan")
         sps = (n - self._steps0) / max(now - self._t0, 1e-9)
-        self.bar.set_postfix_str(f"episodes {self.episodes_before + self.model._episode_num}, "
+        self.bar.set_postfix_str(f"episodes {self.episodes_before + self.model.episodes}, "
                                  f"mean return {ret:.2f}, {sps:.0f} steps/s", refresh=False)
         self.bar.refresh()
         return True
@@ -202,20 +156,6 @@ class CheckpointCallback(BaseCallback):
         self.model.after_update = None
 
 
-def checkpoint_bytes(sac_config, obs_dim: int, act_dim: int, rows: int) -> int:
-    """About how many bytes one checkpoint of SAC writes (float32): the actor's weights and Adam moments, both
-    critics with their targets and moments, and ``rows`` new replay transitions (observation, next
-    observation, action, reward, done, timeout)."""
-    def mlp(n_in: int, hidden: list[int], n_out: int) -> int:
-        sizes = [n_in, *hidden, n_out]
-        return sum((a + 1) * b for a, b in zip(sizes[:-1], sizes[1:]))
-
-    actor = mlp(obs_dim, list(sac_config.net_arch_pi), 2 * act_dim)
-    critics = 2 * mlp(obs_dim + act_dim, list(sac_config.net_arch_qf), 1)
-    params = 3 * actor + 4 * critics  # weights and two moments; critics also their targets
-    return 4 * (params + int(rows) * (2 * obs_dim + act_dim + 3))
-
-
 def next_multiple(step: int, freq: int) -> int:
     """The first multiple of ``freq`` above ``step``."""
     return int(math.floor(step / freq) + 1) * freq
@@ -235,7 +175,12 @@ def save_sampling_state(model, vec, directory: Path) -> None:
     import torch
 
     state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "random": random.getstate(),
-             "action_space": model.action_space.np_random.bit_generator.state, "envs": vec.env_method("get_state")}
+             "action_space": model.action_space.np_random.bit_generator.state}
+    batched = getattr(vec, "get_world_states", None)  # a batched VecEnv (SB3WarpVecEnv) saves all worlds at once
+    if batched is not None:
+        state["worlds"] = batched()
+    else:
+        state["envs"] = vec.env_method("get_state")
     with atomic_path(directory / SAMPLING_STATE_FILE) as tmp, open(tmp, "wb") as f:
         pickle.dump(state, f, protocol=pickle.HIGHEST_PROTOCOL)
 
@@ -257,12 +202,20 @@ def restore_sampling_state(model, vec, directory: Path) -> bool:
             state = pickle.load(f)
     except (OSError, pickle.UnpicklingError, EOFError, AttributeError) as exc:
         raise MshumanError(f"cannot read {path}: {exc}; the checkpoint is damaged — retrain the stage") from exc
-    if len(state["envs"]) != vec.num_envs:
+    batched = getattr(vec, "set_world_states", None)
+    if ("worlds" in state) != (batched is not None):
+        saved = "a batched (warp)" if "worlds" in state else "a per-env (CPU)"
+        raise MshumanError(f"{path} holds {saved} sampling state; this run's vec_env is {'warp' if batched else 'CPU'} "
+                           "— resume with the backend the checkpoint was made on")
+    if batched is None and len(state["envs"]) != vec.num_envs:
         raise MshumanError(f"{path} holds {len(state['envs'])} env states, the run has {vec.num_envs} envs")
     inner = getattr(vec, "venv", vec)  # below VecNormalize: this reset must not count in the statistics
     inner.reset()  # the wrappers (Monitor) start an episode; the states below replace it
-    for i, env_state in enumerate(state["envs"]):
-        vec.env_method("set_state", env_state, indices=[i])
+    if batched is not None:
+        batched(state["worlds"])
+    else:
+        for i, env_state in enumerate(state["envs"]):
+            vec.env_method("set_state", env_state, indices=[i])
     torch.set_rng_state(state["torch"])
     np.random.set_state(state["numpy"])
     random.setstate(state["random"])

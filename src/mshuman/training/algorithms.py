@@ -1,0 +1,150 @@
+"""The learning algorithms a run can use (``TrainConfig.algo``): one :class:`Algorithm` entry each.
+
+The runner knows an algorithm only through its entry (build it from the run's config, load it from a file,
+whether it keeps a replay buffer, how large one checkpoint gets) and through the :class:`Timed` surface of
+the model it builds (timers, the ``after_update`` hook, episode and gradient-step counts, starting new
+episodes). SB3 keeps some of those counts in private fields; :class:`Timed` reads them, and nothing else does.
+
+Today's entry is SAC (stable-baselines3's ``SAC``, off-policy: its replay buffer is saved with every
+checkpoint, incrementally, :mod:`mshuman.training.replay`). Adding an algorithm is one entry here: its SB3
+class with :class:`Timed` mixed in, a ``build`` from the config and the checkpoint size; an on-policy one
+(``off_policy=False``) keeps no replay buffer, so its checkpoints carry none.
+"""
+
+from __future__ import annotations
+
+import pickle
+import time
+import zipfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from stable_baselines3 import SAC
+
+from mshuman.errors import MshumanError
+
+
+class Timed:
+    """Mixed into an SB3 algorithm: ``update_time_s`` and ``rollout_time_s`` (s) accumulate the time of its
+    gradient updates (``train``) and rollouts, ``after_update`` (when set) runs right after each update."""
+
+    def __init__(self, *args, **kwargs):
+        self.update_time_s = 0.0
+        self.rollout_time_s = 0.0
+        self.after_update: Callable[[], None] | None = None
+        super().__init__(*args, **kwargs)
+
+    def train(self, *args, **kwargs) -> None:
+        t = time.perf_counter()
+        super().train(*args, **kwargs)
+        self.update_time_s += time.perf_counter() - t
+        if self.after_update is not None:
+            self.after_update()
+
+    def collect_rollouts(self, *args, **kwargs):
+        t = time.perf_counter()
+        out = super().collect_rollouts(*args, **kwargs)
+        self.rollout_time_s += time.perf_counter() - t
+        return out
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "after_update", "update_time_s", "rollout_time_s"]
+
+    # ---- SB3's own counters (its private fields, read here only) -----------------------------------------
+    @property
+    def episodes(self) -> int:
+        """Episodes finished since this model's stage began (SB3's ``_episode_num``, saved in the model)."""
+        return int(self._episode_num)
+
+    @property
+    def gradient_steps_done(self) -> int:
+        """Gradient steps taken since the stage began (SB3's ``_n_updates``)."""
+        return int(self._n_updates)
+
+    def start_new_episodes(self) -> None:
+        """Make the next ``learn`` reset every env (SB3 resets when it holds no last observation)."""
+        self._last_obs = None
+
+    def will_update(self) -> bool:
+        """Whether SB3's loop runs ``train`` after the current rollout (learning started, updates on)."""
+        return self.num_timesteps > self.learning_starts and self.gradient_steps != 0
+
+
+class TimedSAC(Timed, SAC):
+    """stable-baselines3's ``SAC`` with :class:`Timed`."""
+
+
+def _mlp_params(n_in: int, hidden: list[int], n_out: int) -> int:
+    sizes = [n_in, *hidden, n_out]
+    return sum((a + 1) * b for a, b in zip(sizes[:-1], sizes[1:]))
+
+
+def _build_sac(config, vec, budget: int, seed: int) -> TimedSAC:
+    """SAC with the run's hyper-parameters (``config.sac``; the update schedule from the per-env-step ratio)."""
+    from mshuman.training.sac import learning_rate
+
+    s = config.sac
+    train_freq, gradient_steps = config.update_schedule()
+    return TimedSAC(
+        "MlpPolicy", vec, learning_rate=learning_rate(s), buffer_size=int(min(s.buffer_size, budget + config.n_envs)),
+        learning_starts=s.learning_starts, batch_size=s.batch_size, tau=s.tau, gamma=s.gamma,
+        train_freq=(train_freq, "step"), gradient_steps=gradient_steps, ent_coef=s.ent_coef,
+        policy_kwargs={"net_arch": {"pi": list(s.net_arch_pi), "qf": list(s.net_arch_qf)}},
+        seed=seed, device=config.device, verbose=0)
+
+
+def _sac_checkpoint_bytes(config, obs_dim: int, act_dim: int, rows: int) -> int:
+    """About how many bytes one SAC checkpoint writes (float32): the actor's weights and Adam moments, both
+    critics with their targets and moments, and ``rows`` new replay transitions (observation, next
+    observation, action, reward, done, timeout)."""
+    s = config.sac
+    actor = _mlp_params(obs_dim, list(s.net_arch_pi), 2 * act_dim)
+    critics = 2 * _mlp_params(obs_dim + act_dim, list(s.net_arch_qf), 1)
+    params = 3 * actor + 4 * critics  # weights and two moments; critics also their targets
+    return 4 * (params + int(rows) * (2 * obs_dim + act_dim + 3))
+
+
+@dataclass(frozen=True)
+class Algorithm:
+    """What the runner needs to know about one learning algorithm."""
+
+    name: str
+    model_class: type  # an SB3 algorithm class with Timed mixed in
+    off_policy: bool  # keeps a replay buffer, saved with every checkpoint
+    build: Callable  # (config, vec_env, stage budget, seed) -> model
+    checkpoint_bytes: Callable  # (config, obs_dim, act_dim, new transitions) -> bytes one checkpoint writes
+
+    def load(self, path: str | Path, **kwargs):
+        """``model_class.load(path, **kwargs)``; a missing, damaged or foreign file is one :class:`MshumanError`
+        naming it."""
+        path = Path(path)
+        if not path.is_file():
+            raise MshumanError(f"{path}: no such model file; give a run directory of `mshuman train`")
+        try:
+            return self.model_class.load(str(path), **kwargs)
+        except (zipfile.BadZipFile, OSError, EOFError, KeyError, ValueError, RuntimeError,
+                pickle.UnpicklingError) as exc:
+            raise MshumanError(f"cannot load the policy {path}: {type(exc).__name__}: {exc}; the file is damaged or "
+                               f"not an SB3 {self.name.upper()} model — restore it from a copy, use the stage's best/ "
+                               "or an earlier checkpoint, or retrain the stage") from exc
+
+
+ALGORITHMS: dict[str, Algorithm] = {
+    "sac": Algorithm("sac", TimedSAC, off_policy=True, build=_build_sac, checkpoint_bytes=_sac_checkpoint_bytes),
+}
+
+
+def algorithm(name: str) -> Algorithm:
+    """The registry entry ``name``, or a :class:`MshumanError` listing the known ones."""
+    if name not in ALGORITHMS:
+        raise MshumanError(f"unknown algo {name!r}; choose one of {', '.join(ALGORITHMS)}")
+    return ALGORITHMS[name]
+
+
+def load_model_file(path: str | Path, algo: str = "sac", **kwargs):
+    """The model saved at ``path`` by a run whose ``config.algo`` is ``algo``."""
+    return algorithm(algo).load(path, **kwargs)
+
+
+__all__ = ["ALGORITHMS", "Algorithm", "Timed", "TimedSAC", "algorithm", "load_model_file"]
