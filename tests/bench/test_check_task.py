@@ -94,19 +94,17 @@ def test_exo_playback_reports_bandage_forces_behind_its_reward(exo_report):
     assert r["playback_reward_min"] <= r["playback_reward_mean"] <= 10.0
     # the exo follows under its PID: small errors, not zero (it is driven through its dynamics)
     assert 0.0 < r["exo_tracking_rms_rad"] <= r["exo_tracking_max_rad"] < 0.5
-    # the exo's reference fitted to the cuffs, compliant shank cuffs (measured with this check: MS-Human-700
-    # legs 6.72 per step, 31.4 N mean, 79.5 N peak, 0.014 rad RMS; MyoFullBody 2.85, 56.5 N, 170 N, 0.035 rad)
-    assert r["bandage_force_peak_n"] < 200.0
-    if "ms-human" in r["model"].lower():
-        assert r["playback_reward_mean"] > 5.0 and r["bandage_force_mean_n"] < 50.0
-        assert r["exo_tracking_rms_rad"] < 0.03
-    else:
-        assert r["playback_reward_mean"] > 2.0 and r["bandage_force_mean_n"] < 70.0
-    # the optimum is walking: the passive and random bodies score below the playback over as many steps (the
-    # legs model has no arms, so its passive body, carried by the exo, keeps the arm term's 10 per step: 230
-    # in 57 steps against the playback's 383; on MS-Human-700 passive -132 in 45 steps against 281)
+    # the exo's reference fitted to the cuffs, compliant cuffs, plates to the MTP joints (measured with this
+    # check: MS-Human-700 legs 8.12 per step, 17.9 N mean, 32.1 N peak, 0.011 rad RMS; MyoFullBody 7.69, 20.4 N,
+    # 68.4 N, 0.026 rad)
+    assert r["bandage_force_mean_n"] < 50.0 and r["bandage_force_peak_n"] < 200.0
+    assert r["exo_tracking_rms_rad"] < 0.03 and r["playback_reward_mean"] > 7.0
+    # the optimum is walking: the passive and random bodies score below the playback over as many steps, far
+    # below on a model with arms; the legs model has none, so its passive body, carried by the exo, keeps the
+    # arm term's 10 per step (361 in 62 steps against the playback's 500; MS-Human-700 -27 in 50 against 395)
+    legs_only = "locomotion" in r["model"].lower()
     for name in ("passive", "random"):
-        assert r[f"{name}_return"] < 0.75 * r["playback_reward_mean"] * r[f"{name}_length"]
+        assert r[f"{name}_return"] < (1.0 if legs_only else 0.5) * r["playback_reward_mean"] * r[f"{name}_length"]
     assert r["walking_beats_baselines"] is True
 
 

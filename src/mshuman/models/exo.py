@@ -86,14 +86,16 @@ class ExoDesign:
     hip_rotation_joint: bool = False  # passive: no motor, the cuffs turn it with the thigh
     rotation_damping: float = 0.5  # N m s/rad: bearing friction of the passive hip rotation
     rotation_armature: float = 0.005  # kg m^2: no gearbox behind it
-    # leg bandages: strap on soft tissue; 2e4 N/m deflects 5 mm under 100 N
-    bandage_stiffness: float = 2.0e4  # N/m (the thigh cuffs; the shank cuffs too unless set below)
-    bandage_damping: float = 100.0  # N s/m (~0.25 of critical for a 2 kg segment)
-    # the shank cuffs (None: as the thigh's) are compliant: they take the human's hip rotation, which no exo
+    # leg bandages: strap on soft tissue, 5e3 N/m: 100 N deflect the thigh cuff by 2 cm. Stiffer cuffs (2e4,
+    # 5 mm under 100 N) load the mm of hip rotation and PID lag the exo cannot follow with twice the force
+    # (docs/variants.md, "Compliant cuffs")
+    bandage_stiffness: float = 5.0e3  # N/m (the thigh cuffs; the shank cuffs too unless set below)
+    bandage_damping: float = 50.0  # N s/m (~0.25 of critical for a 2 kg segment: 100 x sqrt(5e3 / 2e4))
+    # the shank cuffs (None: as the thigh's) are softer still: they take the human's hip rotation, which no exo
     # joint follows (MARCH has none) and which swings the flexed shank sideways, up to ~20 mm at the shank cuff
-    # on MS-Human-700's walking cycle; 2.5e3 N/m loads that by 50 N (docs/variants.md, "Compliant shank cuffs")
+    # on MS-Human-700's walking cycle (8 mm with the fitted exo reference, 20 N at 2.5e3 N/m)
     shank_bandage_stiffness: float | None = 2.5e3  # N/m
-    shank_bandage_damping: float | None = 35.0  # N s/m: the thigh's damping ratio (100 x sqrt(2.5e3 / 2e4))
+    shank_bandage_damping: float | None = 35.0  # N s/m: the same damping ratio (100 x sqrt(2.5e3 / 2e4))
     # where the bandage sites sit, m forward of the centre of the limb's cross-section at the cuff: 0 (the
     # resultant of a strap around the limb); on the skin (~0.05) the knee's screw-home rotation inside the
     # cuff (13 deg at 60 deg flexion in MS-Human-700) would read as ~6 mm of extra strap stretch
@@ -114,6 +116,10 @@ class ExoDesign:
     clearance: float = 0.025  # m between the human's skin (collision geoms) and the lateral exo links
     plate_thickness: float = 0.008  # m
     plates_touch_floor: bool = True  # foot plates contact the floor (explicit contact pairs), carrying the exo
+    # the plate runs from the heel to the toes' joint (the toes body's origin, the MTP joint) and leaves the
+    # toes free: at push-off the toes bend and the rigid plate under them would dig into the floor (MyoFullBody's
+    # cycle: 14 mm, 0.035 rad of exo ankle tracking error); True: to the tip of the toes
+    plate_under_toes: bool = False
 
 
 def exo_variant(spec: mujoco.MjSpec, profile: Profile) -> Profile:
@@ -452,6 +458,9 @@ def _add_leg(spec: mujoco.MjSpec, belt, geo: _Geometry, s: str, design: ExoDesig
     housing_geom(foot, "ankle", 0.030, 0.30 * design.mass_foot, P["ankle"])
     feet = geo.foot_geoms(s)
     heel, toe = -geo.reach(feet, -geo.fwd), geo.reach(feet, geo.fwd)
+    toes = mujoco.mj_name2id(geo.m, mujoco.mjtObj.mjOBJ_BODY, geo.profile.key_bodies.get(f"toes_{s}", ""))
+    if not design.plate_under_toes and toes >= 0:
+        toe = min(toe, float(geo.d.xpos[toes] @ geo.fwd))  # to the MTP joint
     inner, outer = -geo.reach(feet, -lat), geo.reach(feet, lat)
     sole = -geo.reach(feet, -geo.up)  # plate bottom at the sole: plate and foot reach the floor together
     t = design.plate_thickness

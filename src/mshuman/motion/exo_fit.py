@@ -5,7 +5,7 @@ springs are at rest when the exo and the human stand at the same angles (``mshum
 hip also rotates along the walking reference (MS-Human-700's cycle: −0.69 … −0.10 rad), and no exo joint
 follows that. With the exo's angles copied from the human, the rotation shows as misaligned cuffs (measured on
 MS-Human-700's cycle, kinematically: the shank cuffs up to 24 and 22 mm apart, the thighs 3.5 and 2.8 mm), which
-the stiff bandages (2·10⁴ N/m) turn into 100s of N.
+bandages of the first design (2·10⁴ N/m) turned into 100s of N.
 
 :func:`fit_exo_reference` gives the exo a reference of its own, as an exoskeleton's controller tracks its wearer
 in the device's joint space: at every reference frame, with the human on the reference, bounded least
