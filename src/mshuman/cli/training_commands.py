@@ -37,6 +37,9 @@ def register(sub) -> None:
                    help="any config field, dotted for nested ones (sac.batch_size=128, env_kwargs.max_cycles=3)")
     p.add_argument("--out", default=None, metavar="RUN", help="run directory (must be empty or new)")
     p.add_argument("--resume", default=None, metavar="RUN", help="continue the run in RUN from its last checkpoint")
+    p.add_argument("--time-limit", default=None, metavar="T",
+                   help="stop this session at a checkpoint once T of wall time has passed (3600, 90m, 2.5h; "
+                        "also with --resume), to be continued with --resume")
     p.add_argument("--force", action="store_true", help="replace a previous run in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print metrics.json when done")
@@ -105,6 +108,21 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_demo)
 
 
+def parse_duration(text: str, what: str) -> float:
+    """Seconds of a duration written ``3600``, ``3600s``, ``90m`` or ``2.5h``."""
+    from mshuman.errors import MshumanError
+
+    t = str(text).strip().lower()
+    scale = {"s": 1.0, "m": 60.0, "h": 3600.0}.get(t[-1:])
+    try:
+        seconds = float(t[:-1] if scale else t) * (scale or 1.0)
+    except ValueError:
+        seconds = float("nan")
+    if not (0 < seconds < float("inf")):
+        raise MshumanError(f"{what} {text!r} is not a positive duration; write seconds (3600) or 90m, 2.5h")
+    return seconds
+
+
 def _overrides(args) -> list[str]:
     sets = []
     for opt, key in (("collect_steps", "collect_steps"), ("train_steps", "train_steps"),
@@ -141,23 +159,31 @@ def cmd_train(args) -> int:
     from mshuman.errors import MshumanError
     from mshuman.training import apply_overrides, preset, resume, train
 
+    limit = parse_duration(args.time_limit, "--time-limit") if args.time_limit is not None else None
     if args.resume:
         if args.out or args.force or _overrides(args):
-            raise MshumanError("--resume RUN continues RUN with its saved config; give no --out, --force or options")
-        metrics = resume(args.resume, progress=not args.no_progress)
+            raise MshumanError("--resume RUN continues RUN with its saved config; give no --out, --force or options "
+                               "(--time-limit is allowed)")
+        metrics = resume(args.resume, progress=not args.no_progress, time_limit_s=limit)
     else:
         if not args.out:
             raise MshumanError("give --out RUN (a new or empty directory), or --resume RUN")
         config = apply_overrides(preset(args.preset, args.task, args.method), _overrides(args))
-        metrics = train(config, args.out, force=args.force, progress=not args.no_progress)
+        metrics = train(config, args.out, force=args.force, progress=not args.no_progress, time_limit_s=limit)
+    run = args.resume or args.out
     if args.json:
         print_json(metrics)
+    elif metrics.get("stopped"):
+        best = metrics["max_eval_return"]
+        how = "at the time limit" if metrics["stopped"] == "time limit" else "by Ctrl-C"
+        print(f"{metrics['method']} on {metrics['task']} ({metrics['model']}): stopped {how} at a checkpoint "
+              f"after {metrics['wall_time_s']:.0f} s of training, best eval return so far "
+              f"{'none yet' if best is None else f'{best:.2f}'}; continue with: mshuman train --resume {run}")
     else:
-        run = args.resume or args.out
         print(f"{metrics['method']} on {metrics['task']} ({metrics['model']}): max eval return "
               f"{metrics['max_eval_return']:.2f}, final {metrics['final_eval_return']:.2f}, {metrics['env_steps']} env "
               f"steps in {metrics['wall_time_s']:.0f} s ({metrics['env_steps_per_s']:.1f} steps/s); run in {run}")
-    return 0
+    return 130 if metrics.get("stopped") == "interrupt" else 0  # 128 + SIGINT, as an interrupted command
 
 
 def cmd_eval(args) -> int:

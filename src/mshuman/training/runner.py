@@ -20,7 +20,10 @@ collecting, replay-buffer writes, env construction).
 
 from __future__ import annotations
 
+import contextlib
+import math
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -46,6 +49,7 @@ from mshuman.training.sac import (
     CheckpointCallback,
     EvalCallback,
     ProgressCallback,
+    StopCallback,
     load_normalizer,
     restore_sampling_state,
     save_sampling_state,
@@ -59,11 +63,17 @@ EVAL_SEED = 100_000  # evaluation episodes use reset seeds EVAL_SEED + 1000 * se
 RECORD_SEED = 200_000
 
 
-def train(config: TrainConfig, out: str | Path, *, force: bool = False, progress: bool = True) -> dict:
+def train(config: TrainConfig, out: str | Path, *, force: bool = False, progress: bool = True,
+          time_limit_s: float | None = None) -> dict:
     """Run ``config`` into the new directory ``out`` (refused if not empty, unless ``force``).
+
+    ``time_limit_s``: this session's wall-time limit. When it has passed, the stage in progress stops at its next
+    update with a checkpoint (a recording or latent fit is not started), and the run is left for
+    :func:`resume` (``metrics["complete"]`` False, ``metrics["stopped"]`` "time limit").
 
     Returns the content of ``out/metrics.json``.
     """
+    check_time_limit(time_limit_s)
     config.validate()
     check_device(config.device)
     check_backend(config)
@@ -72,22 +82,60 @@ def train(config: TrainConfig, out: str | Path, *, force: bool = False, progress
     run = RunDirectory.create(out, force=force)
     try:
         config.save(run.path / "config.json")
-        return _Trainer(config, run, progress).run()
+        return _Trainer(config, run, progress, time_limit_s).run()
     finally:
         run.unlock()
 
 
-def resume(run_dir: str | Path, *, progress: bool = True) -> dict:
-    """Continue the run in ``run_dir`` from its last checkpoint (same config, step count, replay buffer)."""
+def resume(run_dir: str | Path, *, progress: bool = True, time_limit_s: float | None = None) -> dict:
+    """Continue the run in ``run_dir`` from its last checkpoint (same config, step count, replay buffer);
+    ``time_limit_s`` as in :func:`train`."""
+    check_time_limit(time_limit_s)
     run = RunDirectory.open(run_dir, lock=True)
     try:
         config = run.config().validate()
         check_device(config.device)
         check_backend(config)
         _check_disk(config, run.path, "one more checkpoint of this run")
-        return _Trainer(config, run, progress).run()
+        return _Trainer(config, run, progress, time_limit_s).run()
     finally:
         run.unlock()
+
+
+def check_time_limit(seconds: float | None) -> None:
+    if seconds is not None and not (isinstance(seconds, (int, float)) and math.isfinite(seconds) and seconds > 0):
+        raise MshumanError(f"the time limit must be a positive number of seconds, got {seconds!r} "
+                           "(--time-limit takes e.g. 3600, 90m or 2.5h)")
+
+
+class _Stopped(Exception):
+    """The session stops early ("time limit", or "interrupt" after Ctrl-C); a stage in progress has saved its
+    checkpoint."""
+
+    def __init__(self, reason: str):
+        super().__init__(reason)
+        self.reason = reason
+
+
+@contextlib.contextmanager
+def _graceful_interrupt(stop: StopCallback, say):
+    """While a stage learns, the first Ctrl-C (SIGINT) asks ``stop`` to end at the next update with a checkpoint;
+    a second one interrupts at once, as usual. Outside the main thread nothing changes."""
+    def handler(signum, frame):
+        stop.request("interrupt")
+        say("Ctrl-C: stopping at the next update, with a checkpoint (Ctrl-C again stops at once, losing the steps "
+            "since the last checkpoint)")
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    try:
+        previous = signal.signal(signal.SIGINT, handler)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _check_disk(config: TrainConfig, path: Path | str, what: str) -> None:
@@ -166,8 +214,11 @@ def plan(config: TrainConfig) -> list[tuple[str, Stage | None, int]]:
 
 
 class _Trainer:
-    def __init__(self, config: TrainConfig, run: RunDirectory, progress: bool):
+    def __init__(self, config: TrainConfig, run: RunDirectory, progress: bool, time_limit_s: float | None = None):
         self.config, self.run_dir, self.progress = config, run, progress
+        self.deadline = None if time_limit_s is None else time.perf_counter() + float(time_limit_s)
+        self.time_limit_s = time_limit_s
+        self.stop_request: str | None = None
         self.method = METHODS[config.method]
         self.algo = algorithm(config.algo)
         state = run.read_json("progress.json") or {
@@ -272,6 +323,10 @@ class _Trainer:
             for key, stage, offset in steps:
                 if key in self.state["done"]:
                     continue
+                if self.stop_request is not None:  # Ctrl-C came when the previous stage was ending
+                    raise _Stopped(self.stop_request)
+                if self.deadline is not None and time.perf_counter() >= self.deadline:
+                    raise _Stopped("time limit")
                 if stage is not None:
                     self.run_stage(stage, offset)
                 elif key == "record":
@@ -283,6 +338,15 @@ class _Trainer:
                 self.save_state()
                 self.write_metrics(complete=False)
             metrics = self.write_metrics(complete=True)
+        except _Stopped as stop:
+            self.save_state()
+            metrics = self.write_metrics(complete=False, stopped=stop.reason)
+            why = (f"time limit of {duration(self.time_limit_s)} reached" if stop.reason == "time limit"
+                   else "interrupted (Ctrl-C)")
+            self.say(f"{why}: stopped at a checkpoint after {self.steps_done()} of {total} env steps "
+                     f"({metrics['wall_time_s']:.0f} s of training in all); continue with: "
+                     f"mshuman train --resume {self.run_dir.path}")
+            return metrics
         finally:
             self.bar.close()
             self.envs.close()
@@ -386,6 +450,9 @@ class _Trainer:
                      f"{row['tracking_rms_mean']:.3f} rad ({dt:.1f} s){self.estimate(int(step))}")
 
         def save_checkpoint() -> None:
+            if replay.get("step") == int(model.num_timesteps):
+                return  # this step's checkpoint is written (the time limit right after a periodic checkpoint)
+            replay["step"] = int(model.num_timesteps)
             t = time.perf_counter()
             timers = self.current_timers(model, sim0, stage_timers)
             state = {"step": int(model.num_timesteps), "evals": self.evals, "wall_time_s": self.elapsed(),
@@ -398,16 +465,23 @@ class _Trainer:
             run.log(f"checkpoint {stage.name} @ {model.num_timesteps} ({time.perf_counter() - t:.1f} s)")
 
         last_eval = max([r["env_steps"] for r in self.evals if r["stage"] == stage.name], default=-1)
+        limit = StopCallback(save_checkpoint, self.deadline if self.deadline is not None else math.inf)
         callbacks = CallbackList([
             ProgressCallback(self.bar if self.progress else None, offset, episodes_before),
             EvalCallback(evaluate, cfg.eval.freq, offset, next_multiple(max(last_eval, offset), cfg.eval.freq)),
             CheckpointCallback(save_checkpoint, cfg.checkpoint_freq, int(model.num_timesteps)),
+            limit,  # after CheckpointCallback: its hook runs first, and a checkpoint of the same step is not repeated
         ])
         remaining = budget - int(model.num_timesteps)
         if self.bar is not None:
             self.bar.set_description(f"{stage.name} ({stage.representation})")
         if remaining > 0:
-            model.learn(remaining, callback=callbacks, reset_num_timesteps=ckpt is None, log_interval=4)
+            with _graceful_interrupt(limit, self.say):
+                model.learn(remaining, callback=callbacks, reset_num_timesteps=ckpt is None, log_interval=4)
+        if limit.stopped:
+            self.timers = dict(read_json(run.latest_checkpoint(stage.name) / "state.json", dict)["timers"])
+            raise _Stopped(limit.reason)
+        self.stop_request = limit.requested
         if not self.evals or self.evals[-1]["env_steps"] != offset + model.num_timesteps:
             evaluate(offset + int(model.num_timesteps))
         self.timers = self.current_timers(model, sim0, stage_timers)
@@ -499,7 +573,7 @@ class _Trainer:
                  f"VAF {m['vaf']:.3f}")
 
     # ---- metrics ------------------------------------------------------------------------------------------
-    def write_metrics(self, complete: bool) -> dict:
+    def write_metrics(self, complete: bool, stopped: str | None = None) -> dict:
         import stable_baselines3
 
         import mshuman
@@ -516,7 +590,7 @@ class _Trainer:
         task = self.envs.eval_task().unwrapped
         metrics = {
             "method": cfg.method, "task": cfg.task, "model": task.loaded.name, "model_note": task.model_note,
-            "env_id": cfg.gym_id, "preset": cfg.preset, "seed": cfg.seed, "complete": complete,
+            "env_id": cfg.gym_id, "preset": cfg.preset, "seed": cfg.seed, "complete": complete, "stopped": stopped,
             "max_eval_return": returns[best] if returns else None,
             "max_eval_return_env_steps": evals[best]["env_steps"] if returns else None,
             "final_eval_return": returns[-1] if returns else None,

@@ -75,6 +75,58 @@ def load_normalizer(directory: Path) -> Callable[[np.ndarray], np.ndarray]:
                            "from an earlier checkpoint or retrain the stage") from exc
 
 
+class StopCallback(BaseCallback):
+    """Ends the stage early, at a point a checkpoint holds exactly: the first rollout end after the session's
+    ``deadline`` (``time.perf_counter()``) has passed or :meth:`request` was called (Ctrl-C), right after its
+    update (as :class:`CheckpointCallback`), where ``save()`` writes the checkpoint. SB3 asks its callbacks only
+    after the next vector step, so learning stops there; that step is not in the checkpoint and a resume takes it
+    again. ``reason`` is then "time limit" or the request's reason."""
+
+    def __init__(self, save: Callable[[], None], deadline: float = math.inf):
+        super().__init__()
+        self.save, self.deadline = save, deadline
+        self.requested: str | None = None
+        self.reason: str | None = None
+        self._pending = False
+
+    @property
+    def stopped(self) -> bool:
+        return self.reason is not None
+
+    def request(self, reason: str) -> None:
+        self.requested = reason
+
+    def expired(self) -> bool:
+        return self.requested is not None or time.perf_counter() >= self.deadline
+
+    def _init_callback(self) -> None:
+        previous = self.model.after_update  # CheckpointCallback's hook, when it came first
+
+        def after_update() -> None:
+            if previous is not None:
+                previous()
+            if self._pending:
+                self._pending = False
+                self._stop()
+
+        self.model.after_update = after_update
+
+    def _on_step(self) -> bool:
+        return not self.stopped
+
+    def _on_rollout_end(self) -> None:
+        if self.stopped or not self.expired():
+            return
+        if self.model.will_update():
+            self._pending = True
+        else:
+            self._stop()
+
+    def _stop(self) -> None:
+        self.save()
+        self.reason = self.requested or "time limit"
+
+
 class ProgressCallback(BaseCallback):
     """A tqdm bar over the whole run: env steps, episodes, mean training return, steps per second."""
 

@@ -1,0 +1,79 @@
+"""``--time-limit``: a session stops at a checkpoint once its wall time has passed, and --resume finishes the run
+with the step count of an uninterrupted one. The clock is replaced by the step count (no timing in a test)."""
+
+from __future__ import annotations
+
+import json
+import signal
+
+import pytest
+from training_helpers import tiny_config
+
+from mshuman.cli import main
+from mshuman.cli.training_commands import parse_duration
+from mshuman.errors import MshumanError
+from mshuman.training import resume, train
+from mshuman.training.sac import StopCallback
+
+STOP_AT = 56  # env steps into the first stage: the "deadline" (learning starts at 48, rollouts of 8)
+
+
+def test_a_run_stops_at_its_time_limit_with_a_checkpoint_and_resumes_to_the_end(tmp_path, monkeypatch):
+    monkeypatch.setattr(StopCallback, "expired", lambda self: self.model.num_timesteps >= STOP_AT)
+    run = tmp_path / "run"
+    first = train(tiny_config("walk", "e2e"), run, progress=False, time_limit_s=3600.0)
+    assert first["complete"] is False and first["stopped"] == "time limit"
+    latest = json.loads((run / "train" / "checkpoints" / "latest.json").read_text())
+    assert latest["step"] == STOP_AT  # the first rollout end at the deadline, after its update
+    assert "time limit of 60 min reached" in (run / "train.log").read_text()
+    assert f"mshuman train --resume {run}" in (run / "train.log").read_text()
+    monkeypatch.undo()
+    done = resume(run, progress=False)
+    assert done["complete"] is True and done["stopped"] is None and done["sessions"] == 2
+    assert done["env_steps"] == done["env_steps_budget"] == 96 + 96
+    assert done["resumes"] == [{"session": 2, "stage": "train", "step": STOP_AT, "replay_buffer": STOP_AT}]
+
+
+def test_time_limit_between_stages_stops_before_the_next_one(tmp_path, monkeypatch):
+    """A limit that has passed when a stage ends stops the run before the next stage (nothing half-done)."""
+    monkeypatch.setattr(StopCallback, "expired", lambda self: False)
+    run = tmp_path / "run"
+    metrics = train(tiny_config("walk", "e2e"), run, progress=False, time_limit_s=1e-9)
+    assert metrics["stopped"] == "time limit" and metrics["env_steps"] == 0 and not (run / "train").exists()
+
+
+@pytest.mark.parametrize("text, seconds", [("3600", 3600.0), ("90m", 5400.0), ("2.5h", 9000.0), ("45s", 45.0)])
+def test_durations(text, seconds):
+    assert parse_duration(text, "--time-limit") == seconds
+
+
+@pytest.mark.parametrize("text", ["0", "-1h", "abc", "nanh", "inf"])
+def test_bad_time_limits_are_one_line(text, capsys, tmp_path):
+    with pytest.raises(MshumanError, match="positive duration"):
+        parse_duration(text, "--time-limit")
+    assert main(["train", "--preset", "quick", "--out", str(tmp_path / "r"), f"--time-limit={text}"]) == 2
+    err = capsys.readouterr().err
+    assert "--time-limit" in err and "Traceback" not in err and not (tmp_path / "r").exists()
+    with pytest.raises(MshumanError, match="time limit"):
+        train(tiny_config("walk", "e2e"), tmp_path / "r", progress=False, time_limit_s=float("nan"))
+
+
+def test_ctrl_c_stops_at_the_next_update_with_a_checkpoint(tmp_path, monkeypatch):
+    """The first SIGINT during a stage ends it at the next rollout's update with a checkpoint (nothing lost)."""
+    on_step = StopCallback._on_step
+
+    def step_and_interrupt(self):
+        if self.model.num_timesteps == STOP_AT - 4:
+            signal.raise_signal(signal.SIGINT)
+        return on_step(self)
+
+    monkeypatch.setattr(StopCallback, "_on_step", step_and_interrupt)
+    run = tmp_path / "run"
+    first = train(tiny_config("walk", "e2e"), run, progress=False)
+    assert first["complete"] is False and first["stopped"] == "interrupt"
+    assert json.loads((run / "train" / "checkpoints" / "latest.json").read_text())["step"] == STOP_AT
+    assert "interrupted (Ctrl-C): stopped at a checkpoint" in (run / "train.log").read_text()
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler is put back
+    monkeypatch.undo()
+    done = resume(run, progress=False)
+    assert done["complete"] is True and done["env_steps"] == 96 + 96
