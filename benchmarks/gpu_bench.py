@@ -5,9 +5,16 @@
 
 It prints the card's name, runs :func:`mshuman.envs.batched.agreement` (1 s rollout, batched vs ``mj_step``),
 times the batched physics and the whole batched env step at each size against one CPU core's ``mj_step``
-rate, and writes everything as JSON to the path given (rewritten after every stage, so a run cut short
-still leaves what it measured). Stages that would start after ``--budget-s`` seconds are skipped and listed
-under ``skipped``. On an H100 the whole run is sized to stay under 8 minutes including kernel compilation.
+rate, then trains: ``mshuman train --backend warp`` (TSHT's first stage, the ``quick`` recipe, one update per
+64 env steps) at the size with the best env rate for ``--train-s`` seconds (``--time-limit``), and reports
+its training env steps/s and learning curve beside the passive and random baselines. Everything goes as JSON
+to the path given (rewritten after every stage, so a run cut short still leaves what it measured; the
+training's run directory is kept beside it). Stages that would start after ``--budget-s`` seconds are
+skipped and listed under ``skipped``. On an H100 the whole run is sized to stay under 8 minutes including
+kernel compilation.
+
+    python benchmarks/gpu_bench.py /tmp/cpu.json --device cpu --sizes 2 --agreement-worlds 2 --train-s 60 \
+        --eval-every 200 --buffer 5000                                   # the whole script on Warp's CPU device
 """
 
 from __future__ import annotations
@@ -49,6 +56,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=1.0, help="agreement rollout length, s")
     ap.add_argument("--control-steps", type=int, default=10, help="timed control steps per size (x frame skip)")
     ap.add_argument("--budget-s", type=float, default=420.0, help="start no new stage after this many seconds")
+    ap.add_argument("--train-s", type=float, default=240.0, help="training stage's wall time, s (0 skips it)")
+    ap.add_argument("--train-worlds", type=int, default=None, help="worlds of the training (default: the timed "
+                    "size with the best env rate)")
+    ap.add_argument("--eval-every", type=int, default=250_000, help="env steps between the training's evaluations")
+    ap.add_argument("--buffer", type=int, default=300_000, help="replay buffer, transitions (host memory: "
+                    "~25 kB each on MS-Human-700)")
+    ap.add_argument("--env-steps-per-update", type=int, default=64, help="UTD: one gradient step per this many")
     args = ap.parse_args(argv)
 
     start = time.perf_counter()
@@ -122,8 +136,56 @@ def main(argv: list[str] | None = None) -> int:
         del vec
         gc.collect()  # free this size's Warp buffers before the next one
         save(f"rates at {n} envs")
+    del template
+    gc.collect()
+
+    if args.train_s > 0:
+        if time.perf_counter() - start > args.budget_s:
+            report["skipped"].append("training (budget)")
+        else:
+            report["training"] = train_stage(args, report, dev)
+            save("training")
     save("done")
     return 0
+
+
+def train_stage(args, report: dict, dev) -> dict:
+    """TSHT's first stage on the backend for ``args.train_s`` seconds: ``mshuman.training.train`` with
+    ``vec_env = warp`` and a time limit, the run kept beside the JSON."""
+    from mshuman.training import apply_overrides, preset, train
+
+    sizes = [r for r in report.get("rates", []) if r.get("env_steps_per_s")]
+    worlds = args.train_worlds or (max(sizes, key=lambda r: r["env_steps_per_s"])["n_envs"] if sizes else 2)
+    run = args.out.with_name(args.out.stem + "-train")
+    if run.exists() and any(run.iterdir()):
+        raise SystemExit(f"{run} exists and is not empty: move it away or give another JSON path")
+    overrides = {"model": args.model, "vec_env": "warp", "warp_device": args.device, "n_envs": worlds,
+                 "device": "cuda" if dev.is_cuda else "cpu", "collect_steps": 50_000_000,
+                 "sac.env_steps_per_update": args.env_steps_per_update, "sac.buffer_size": args.buffer,
+                 "sac.learning_starts": max(1000, worlds), "eval.freq": args.eval_every, "eval.episodes": 5,
+                 "checkpoint_freq": 10**12}
+    config = apply_overrides(preset("quick", "walk", "tsht"), overrides)
+    print(f"training: {worlds} worlds, {args.train_s:.0f} s, one update per {args.env_steps_per_update} env steps "
+          f"-> {run}", flush=True)
+    metrics = train(config, run, progress=False, time_limit_s=args.train_s)
+    split = metrics["time_split_s"]
+    learn_s = split["simulation_s"] + split["updates_s"]
+    evals = json.loads((run / "eval.json").read_text())
+    out = {
+        "run": str(run), "worlds": worlds, "time_limit_s": args.train_s, "stopped": metrics["stopped"],
+        "env_steps": metrics["env_steps"], "wall_time_s": metrics["wall_time_s"],
+        "training_env_steps_per_s": metrics["env_steps"] / learn_s if learn_s > 0 else None,
+        "env_steps_per_s_wall": metrics["env_steps"] / metrics["wall_time_s"] if metrics["wall_time_s"] else None,
+        "time_split_s": split, "update_to_data_ratio": metrics["update_to_data_ratio"],
+        "max_eval_return": metrics["max_eval_return"], "baselines": {
+            k: {"return_mean": v["return_mean"], "length_mean": v["length_mean"]}
+            for k, v in (metrics["baselines"] or {}).items()},
+        "curve": [{k: r[k] for k in ("env_steps", "return_mean", "length_mean", "wall_time_s")} for r in evals],
+    }
+    print(f"training: {out['env_steps']} env steps in {out['wall_time_s']:.0f} s, "
+          f"{out['training_env_steps_per_s'] or 0:,.0f} env steps/s in the learn loop; best eval return "
+          f"{out['max_eval_return']} (passive {out['baselines'].get('passive', {}).get('return_mean')})", flush=True)
+    return out
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ rm -rf .gpu && mkdir -p .gpu/stage/whl .gpu/stage/data/models .gpu/stage/data/mo
 python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
   --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 --platform manylinux_2_17_x86_64 \
   --platform manylinux2014_x86_64 --platform manylinux1_x86_64 -d .gpu/stage/whl \
-  mujoco==4.0.1 mujoco-core==4.0.1 pyopengl==3.1.10 warp-lang==1.19.0 mujoco-warp==4.0.0 \
+  mujoco==4.1.0 mujoco-core==4.1.0 glfw==2.11.1 pyopengl==3.1.10 warp-lang==1.20.1 mujoco-warp==4.1.0 etils==1.15.0 \
   gymnasium==1.4.0 farama-notifications==0.0.6 stable-baselines3==2.9.2
 cp -r "$MODEL_DIR" .gpu/stage/data/models/ms_human_700
 cp "$MOTION" .gpu/stage/data/motion/

@@ -26,6 +26,8 @@ def test_checkpoint_bytes_counts_nets_moments_and_new_rows():
     params = 3 * 22 + 4 * 32
     assert checkpoint_bytes(config, obs_dim=2, act_dim=1, rows=0) == 4 * params
     assert checkpoint_bytes(config, obs_dim=2, act_dim=1, rows=10) == 4 * (params + 10 * (2 * 2 + 1 + 3))
+    small = TrainConfig(sac=SacConfig(net_arch_pi=[4], net_arch_qf=[3], buffer_size=6))  # never more than the ring
+    assert checkpoint_bytes(small, obs_dim=2, act_dim=1, rows=10) == 4 * (params + 6 * (2 * 2 + 1 + 3))
 
 
 def test_check_free_space_walks_up_to_an_existing_parent(tmp_path, monkeypatch):

@@ -22,7 +22,7 @@ def test_a_run_stops_at_its_time_limit_with_a_checkpoint_and_resumes_to_the_end(
     monkeypatch.setattr(StopCallback, "expired", lambda self: self.model.num_timesteps >= STOP_AT)
     run = tmp_path / "run"
     first = train(tiny_config("walk", "e2e"), run, progress=False, time_limit_s=3600.0)
-    assert first["complete"] is False and first["stopped"] == "time limit"
+    assert first["complete"] is False and first["stopped"] == "time limit" and first["env_steps"] == STOP_AT
     latest = json.loads((run / "train" / "checkpoints" / "latest.json").read_text())
     assert latest["step"] == STOP_AT  # the first rollout end at the deadline, after its update
     assert "time limit of 60 min reached" in (run / "train.log").read_text()

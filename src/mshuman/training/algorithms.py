@@ -97,8 +97,9 @@ def _build_sac(config, vec, budget: int, seed: int) -> TimedSAC:
 def _sac_checkpoint_bytes(config, obs_dim: int, act_dim: int, rows: int) -> int:
     """About how many bytes one SAC checkpoint writes (float32): the actor's weights and Adam moments, both
     critics with their targets and moments, and ``rows`` new replay transitions (observation, next
-    observation, action, reward, done, timeout)."""
+    observation, action, reward, done, timeout), at most the buffer's size (a snapshot of the whole ring)."""
     s = config.sac
+    rows = min(int(rows), int(s.buffer_size))
     actor = _mlp_params(obs_dim, list(s.net_arch_pi), 2 * act_dim)
     critics = 2 * _mlp_params(obs_dim + act_dim, list(s.net_arch_qf), 1)
     params = 3 * actor + 4 * critics  # weights and two moments; critics also their targets

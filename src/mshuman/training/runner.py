@@ -582,7 +582,7 @@ class _Trainer:
         evals = self.evals
         returns = [r["return_mean"] for r in evals]
         best = int(np.argmax(returns)) if returns else None
-        env_steps = int(sum(s["env_steps"] for s in self.state["stages"].values()))
+        env_steps = self.steps_done()  # finished stages and the checkpointed part of an unfinished one
         wall = self.elapsed()
         timers = dict(self.timers)
         split = {f"{k}_s": float(timers.get(k, 0.0)) for k in TIMER_KEYS}
