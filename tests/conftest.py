@@ -1,4 +1,6 @@
-"""Shared fixtures. MS-Human-700 tests need ``$MSHUMAN_HOME`` (CI points it at ../shared); they skip otherwise."""
+"""Shared fixtures. MS-Human-700 tests need ``$MSHUMAN_HOME`` (CI points it at ../shared); they skip otherwise.
+Tests that draw images ask for ``offscreen``: they skip, saying what to install, where offscreen rendering is
+unavailable (no EGL/Mesa libraries; README, "Install")."""
 
 from __future__ import annotations
 
@@ -62,3 +64,20 @@ def _one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="session")
+def offscreen() -> None:
+    """Skip where MuJoCo cannot render offscreen (the README's system libraries missing); CI has them."""
+    import mujoco
+
+    from mshuman.errors import MshumanError
+    from mshuman.models.rendering import make_renderer
+
+    model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='1'/></worldbody></mujoco>")
+    try:
+        make_renderer(model, height=8, width=8).close()
+    except MshumanError as exc:
+        if os.environ.get("MSHUMAN_REQUIRE_RENDERING") == "1":  # CI: the libraries are installed, so this is a bug
+            pytest.fail(f"MSHUMAN_REQUIRE_RENDERING=1 but {exc}")
+        pytest.skip(f"no offscreen rendering here: {exc}")

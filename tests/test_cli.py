@@ -44,7 +44,7 @@ def test_simulate_reports_speed_and_stability(capsys, ms_human_dir):
 
 
 @pytest.mark.slow  # 14 s under load: MyoFullBody and an mp4
-def test_simulate_random_controls_with_video(capsys, tmp_path, no_ms_human):
+def test_simulate_random_controls_with_video(capsys, tmp_path, no_ms_human, offscreen):
     video = tmp_path / "sim.mp4"
     code, out, _ = run(capsys, "simulate", "--model", "myofullbody", "--seconds", "0.2", "--controls", "random",
                        "--video", str(video), "--json")
@@ -69,7 +69,7 @@ def test_simulate_controls_file_and_divergence(capsys, tmp_path, monkeypatch):
 
 
 @pytest.mark.slow  # 4 s under load (offscreen rendering); test_rgb_render stays in the fast run
-def test_render_writes_png(capsys, tmp_path):
+def test_render_writes_png(capsys, tmp_path, offscreen):
     out = tmp_path / "m.png"
     code, _, _ = run(capsys, "render", "--model", "myofullbody", "--out", str(out), "--width", "160", "--height", "200")
     import imageio.v3 as iio

@@ -46,7 +46,7 @@ def test_every_file_of_the_report_is_written(tmp_path):
 
 
 @pytest.mark.slow  # 10 s under load: video and filmstrip
-def test_video_and_filmstrip_of_a_model(tmp_path, myofullbody):
+def test_video_and_filmstrip_of_a_model(tmp_path, myofullbody, offscreen):
     from mshuman.motion import default_reference
 
     m, profile = myofullbody.model, myofullbody.profile
@@ -64,7 +64,7 @@ def test_video_and_filmstrip_of_a_model(tmp_path, myofullbody):
     assert max(j.rms for j in result.joints.values()) < 0.5  # the reference against itself (sampling only)
 
 
-def test_ghost_is_drawn_translucent(myofullbody):
+def test_ghost_is_drawn_translucent(myofullbody, offscreen):
     m = myofullbody.model
     renderer = GhostRenderer(m, 96, 72, TINY_VIDEO)
     renderer.aim(np.array([1.0, 0.0]))

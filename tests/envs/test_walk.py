@@ -200,7 +200,7 @@ def test_a_passive_model_falls(walk_ms):
     assert terminated and info["fell"] and not info["diverged"]
 
 
-def test_rgb_render(walk_myo):
+def test_rgb_render(walk_myo, offscreen):
     env = gym.make("mshuman/Walk-v0", model="myofullbody", render_mode="rgb_array")
     env.reset(seed=0)
     frame = env.render()

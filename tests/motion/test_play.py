@@ -30,7 +30,7 @@ def test_builtin_gait_fits_myofullbody(myo_floor):
 
 
 @pytest.mark.slow  # 8 s under load: video
-def test_play_writes_a_video(myo_floor, tmp_path):
+def test_play_writes_a_video(myo_floor, tmp_path, offscreen):
     out = tmp_path / "walk.mp4"
     opt = PlayOptions(cycles=1, video_fps=4, width=160, height=120, rate=100)
     report = play(myo_floor, default_reference(myo_floor), opt, video=out)

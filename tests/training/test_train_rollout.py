@@ -49,7 +49,7 @@ def test_load_policy_and_rollout_record_every_step(trained_runs):
 
 
 @pytest.mark.slow
-def test_eval_command_reports_and_writes_a_video(trained_runs, capsys, tmp_path):
+def test_eval_command_reports_and_writes_a_video(trained_runs, capsys, tmp_path, offscreen):
     run, _ = trained_runs("walk", "tsht")
     video = tmp_path / "eval.mp4"
     assert main(["eval", str(run), "--episodes", "1", "--video", str(video), "--json"]) == 0
@@ -73,7 +73,7 @@ def test_tsht_with_the_autoencoder_latent(tmp_path):
 
 
 @pytest.mark.slow
-def test_demo_writes_its_outputs(tmp_path, capsys):
+def test_demo_writes_its_outputs(tmp_path, capsys, offscreen):
     from training_helpers import TINY, best_model
 
     from mshuman.analysis.demo import print_summary, run_demo
