@@ -29,6 +29,7 @@ import numpy as np
 from mshuman.envs.assist import RootHarness
 from mshuman.envs.config import WalkConfig, make_config
 from mshuman.envs.observation import ObservationNormaliser
+from mshuman.envs.task_core import TrackingLayout, error_sums, fell_test, summary_errors
 from mshuman.errors import MshumanError
 from mshuman.models.loading import LoadedModel, compile_spec, load_model
 from mshuman.models.muscle import MuscleParams
@@ -304,11 +305,14 @@ class MuscleEnv(gym.Env):
         self.data.qpos[:] = samples[0]
         mujoco.mj_kinematics(m, self.data)
         root_body = int(m.jnt_bodyid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, self.profile.root_joints[0])])
-        self._height_offset = float(self.data.xpos[root_body, 2] - samples[0, self.joints.root_vertical])
         self._quat_err = np.zeros(3)
         js = self.joints
-        self._concerned_q = np.concatenate([js.root_pos, js.root_rot, js.sagittal]).astype(int)
-        self._n_concerned = len(self._concerned_q) + (3 if js.root_quat >= 0 else 0)
+        concerned = np.concatenate([js.root_pos, js.root_rot, js.sagittal]).astype(int)
+        self.tracking_layout = TrackingLayout(  # the coordinates the task compares (mshuman.envs.task_core)
+            tracked_q=np.asarray(js.tracked_q, dtype=int), tracked_v=np.asarray(js.tracked_v, dtype=int),
+            concerned_q=concerned, n_concerned=len(concerned) + (3 if js.root_quat >= 0 else 0),
+            root_quat=int(js.root_quat), root_vertical=int(js.root_vertical),
+            height_offset=float(self.data.xpos[root_body, 2] - samples[0, js.root_vertical]))
         self._max_qvel_sq = float(cfg.termination.max_qvel) ** 2
         self._chunk_start, self._chunk_q, self._chunk_v = 0, np.zeros((0, m.nq)), np.zeros((0, m.nv))
         self.assist = RootHarness(m, cfg.assist, js.root_dofs)
@@ -359,30 +363,21 @@ class MuscleEnv(gym.Env):
         (default: the reference at the current time)."""
         if qref is None:
             qref, vref = self._ref_now
-        js, q = self.joints, self.data.qpos
+        js, q, layout = self.joints, self.data.qpos, self.tracking_layout
         dq = q - qref  # quaternion columns are meaningless here and not used
-        dv = self.data.qvel - vref
-        eq = dq[js.tracked_q]
-        ev = dv[js.tracked_v]
-        ec = dq[self._concerned_q]  # pelvis position, (six-joint root) orientation, sagittal joints
-        pos_sq = float(eq @ eq)
-        vel_sq = float(ev @ ev)
-        concerned_sq = float(ec @ ec)
+        pos_sq, vel_sq, concerned_sq, eq = error_sums(dq, self.data.qvel - vref, layout)
+        pos_sq, vel_sq, concerned_sq = float(pos_sq), float(vel_sq), float(concerned_sq)
         if js.root_quat >= 0:  # free root: orientation error as a rotation vector
             a = js.root_quat
             mujoco.mju_subQuat(self._quat_err, q[a:a + 4], qref[a:a + 4])
             concerned_sq += float(self._quat_err @ self._quat_err)
-        vertical, (hx, hy) = js.root_vertical, js.root_horizontal
-        return {
-            "position_sq": pos_sq, "velocity_sq": vel_sq, "concerned_sq": concerned_sq,
-            "joint_rms": math.sqrt(pos_sq / max(len(eq), 1)),
-            "joint_max": float(max(eq.max(), -eq.min())) if len(eq) else 0.0,
-            "velocity_rms": math.sqrt(vel_sq / max(len(ev), 1)),
-            "concerned_rms": math.sqrt(concerned_sq / self._n_concerned),
-            "pelvis_height": self._height_offset + float(q[vertical]),
-            "reference_pelvis_height": self._height_offset + float(qref[vertical]),
-            "root_offset": math.hypot(float(dq[hx]), float(dq[hy])),
-        }
+        out = summary_errors(pos_sq, vel_sq, concerned_sq, q, qref, layout)
+        hx, hy = js.root_horizontal
+        out["pelvis_height"], out["reference_pelvis_height"] = (float(out["pelvis_height"]),
+                                                                 float(out["reference_pelvis_height"]))
+        out["joint_max"] = float(max(eq.max(), -eq.min())) if len(eq) else 0.0
+        out["root_offset"] = math.hypot(float(dq[hx]), float(dq[hy]))
+        return out
 
     def joint_errors(self) -> dict[str, float]:
         """Per tracked joint: current minus reference position (rad or m). For analysis, not the step loop."""
@@ -528,9 +523,7 @@ class MuscleEnv(gym.Env):
             qref, vref = self._ref_next
             errors = self.tracking_errors(qref, vref)
             reward, terms, diagnostics = self._reward(qref, vref, errors)
-            term = self.config.termination
-            fell = (errors["pelvis_height"] < term.fall_height_fraction * errors["reference_pelvis_height"]
-                    or errors["joint_rms"] > term.max_tracking_rms)
+            fell = bool(fell_test(errors, self.config.termination))
         self._ref_now = self._ref_next
         self._ref_next = self._reference_at(self._steps + 1)
         phase = float(self.reference.phase(self._t))

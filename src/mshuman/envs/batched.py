@@ -46,6 +46,7 @@ import torch
 
 from mshuman.envs.base import InvalidActionError
 from mshuman.envs.rewards import walk_reward_value
+from mshuman.envs.task_core import TrackingLayout, error_sums, fell_test, summary_errors
 from mshuman.envs.walk import WalkEnv
 from mshuman.errors import MshumanError
 
@@ -187,7 +188,7 @@ class WalkTerms:
             raise MshumanError(f"the batched backend implements Walk only; {type(env).__name__} has task "
                                f"observations {sorted(norm.task)}")
         self.device, self.dtype = torch.device(device), dtype
-        js, cfg = env.joints, env.config
+        cfg = env.config
 
         def idx(a):
             return torch.as_tensor(_rows(a), dtype=torch.long, device=device)
@@ -195,50 +196,37 @@ class WalkTerms:
         def const(a):
             return torch.as_tensor(np.asarray(a, dtype=np.float64), dtype=dtype, device=device)
 
-        self.tracked_q, self.tracked_v = idx(js.tracked_q), idx(js.tracked_v)
-        self.concerned_q = idx(env._concerned_q)
-        self.n_tracked_q, self.n_tracked_v = max(len(js.tracked_q), 1), max(len(js.tracked_v), 1)
-        self.n_concerned = env._n_concerned
-        self.root_quat = int(js.root_quat)
-        self.root_vertical = int(js.root_vertical)
-        self.height_offset = float(env._height_offset)
+        lay = env.tracking_layout  # the CPU env's own layout and constants (mshuman.envs.task_core), on the device
+        self.tracking = TrackingLayout(
+            tracked_q=idx(lay.tracked_q), tracked_v=idx(lay.tracked_v), concerned_q=idx(lay.concerned_q),
+            n_concerned=lay.n_concerned, root_quat=lay.root_quat, root_vertical=lay.root_vertical,
+            height_offset=lay.height_offset)
+        self.root_quat = lay.root_quat
         self.reward = cfg.reward
         self.termination = cfg.termination
         self.max_qvel_sq = float(cfg.termination.max_qvel) ** 2
-        # observation constants (mshuman.envs.observation.ObservationNormaliser)
+        # observation constants (ObservationNormaliser.map)
+        omap = norm.map
         self.layout = dict(norm.layout)
         self.size = norm.size
-        self.clip = norm.clip
-        self.qpos_columns, self.root_horizontal = idx(norm.qpos_columns), idx(norm.root_horizontal)
-        self.q_offset, self.q_inv, self.v_inv = const(norm._q_offset), const(norm._q_inv), const(norm._v_inv)
-        self.root_inv = float(norm._root_inv)
-        self.muscle_rows, self.act_rows = idx(norm._muscle_rows), idx(norm._act_rows)
-        self.force_scale = const(norm._force_scale)
-        self.length_scale, self.length_offset = const(norm._length_scale), const(norm._length_offset)
-        self.velocity_scale = const(norm._velocity_scale)
+        self.clip = omap.clip
+        self.qpos_columns, self.root_horizontal = idx(omap.qpos_columns), idx(omap.root_horizontal)
+        self.q_offset, self.q_inv, self.v_inv = const(omap.q_offset), const(omap.q_inv), const(omap.v_inv)
+        self.root_inv = float(omap.root_inv)
+        self.muscle_rows, self.act_rows = idx(omap.muscle_rows), idx(omap.act_rows)
+        self.force_scale = const(omap.force_scale)
+        self.length_scale, self.length_offset = const(omap.length_scale), const(omap.length_offset)
+        self.velocity_scale = const(omap.velocity_scale)
 
     # ---- errors, reward, termination ---------------------------------------------------------------
     def errors(self, qpos: torch.Tensor, qvel: torch.Tensor, qref: torch.Tensor, vref: torch.Tensor) -> dict:
         """Per world: squared tracking errors, RMS errors and pelvis heights (``MuscleEnv.tracking_errors``)."""
-        dq = qpos - qref
-        eq = dq[:, self.tracked_q]
-        ev = (qvel - vref)[:, self.tracked_v]
-        ec = dq[:, self.concerned_q]
-        pos_sq = (eq * eq).sum(1)
-        vel_sq = (ev * ev).sum(1)
-        concerned_sq = (ec * ec).sum(1)
+        pos_sq, vel_sq, concerned_sq, _ = error_sums(qpos - qref, qvel - vref, self.tracking)
         if self.root_quat >= 0:  # free root: orientation error as a rotation vector
             a = self.root_quat
             rot = _sub_quat(qpos[:, a:a + 4], qref[:, a:a + 4])
             concerned_sq = concerned_sq + (rot * rot).sum(1)
-        return {
-            "position_sq": pos_sq, "velocity_sq": vel_sq, "concerned_sq": concerned_sq,
-            "joint_rms": torch.sqrt(pos_sq / self.n_tracked_q),
-            "velocity_rms": torch.sqrt(vel_sq / self.n_tracked_v),
-            "concerned_rms": torch.sqrt(concerned_sq / self.n_concerned),
-            "pelvis_height": self.height_offset + qpos[:, self.root_vertical],
-            "reference_pelvis_height": self.height_offset + qref[:, self.root_vertical],
-        }
+        return summary_errors(pos_sq, vel_sq, concerned_sq, qpos, qref, self.tracking)
 
     def walk_reward(self, errors: dict) -> tuple[torch.Tensor, dict]:
         """(reward (N,), exponent parts): the batched form of :func:`mshuman.envs.rewards.walk_reward`."""
@@ -247,9 +235,7 @@ class WalkTerms:
 
     def fell(self, errors: dict) -> torch.Tensor:
         """Fall: pelvis below ``fall_height_fraction`` of the reference's, or tracked-joint RMS above the limit."""
-        t = self.termination
-        return ((errors["pelvis_height"] < t.fall_height_fraction * errors["reference_pelvis_height"])
-                | (errors["joint_rms"] > t.max_tracking_rms))
+        return fell_test(errors, self.termination)
 
     def diverged(self, qpos: torch.Tensor, qvel: torch.Tensor, qacc: torch.Tensor | None = None) -> torch.Tensor:
         """Divergence: a non-finite state (or acceleration) or |q̇|² above ``max_qvel``²."""

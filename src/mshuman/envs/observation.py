@@ -39,6 +39,7 @@ import mujoco
 import numpy as np
 
 from mshuman.envs.config import ObservationScales
+from mshuman.envs.task_core import ObservationMap
 from mshuman.models.muscle import MuscleParams
 
 _FREE, _BALL = int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL)
@@ -130,6 +131,12 @@ class ObservationNormaliser:
         self.buffer = np.zeros(self.size)
         self.last = np.zeros(self.size, dtype=np.float32)
         self._views = {name: self.buffer[s] for name, s in self.layout.items()}
+        # the same constants, public, for the batched backend (mshuman.envs.task_core.ObservationMap)
+        self.map = ObservationMap(
+            qpos_columns=self.qpos_columns, root_horizontal=self.root_horizontal, q_offset=self._q_offset,
+            q_inv=self._q_inv, v_inv=self._v_inv, root_inv=self._root_inv, muscle_rows=self._muscle_rows,
+            act_rows=self._act_rows, force_scale=self._force_scale, length_scale=self._length_scale,
+            length_offset=self._length_offset, velocity_scale=self._velocity_scale, clip=self.clip)
 
     def fill(self, data: mujoco.MjData, phase: float, target_qpos: np.ndarray, target_qvel: np.ndarray,
              task: dict[str, np.ndarray] | None = None, repair: bool = False) -> tuple[np.ndarray, int]:
