@@ -75,58 +75,6 @@ def load_normalizer(directory: Path) -> Callable[[np.ndarray], np.ndarray]:
                            "from an earlier checkpoint or retrain the stage") from exc
 
 
-class StopCallback(BaseCallback):
-    """Ends the stage early, at a point a checkpoint holds exactly: the first rollout end after the session's
-    ``deadline`` (``time.perf_counter()``) has passed or :meth:`request` was called (Ctrl-C), right after its
-    update (as :class:`CheckpointCallback`), where ``save()`` writes the checkpoint. SB3 asks its callbacks only
-    after the next vector step, so learning stops there; that step is not in the checkpoint and a resume takes it
-    again. ``reason`` is then "time limit" or the request's reason."""
-
-    def __init__(self, save: Callable[[], None], deadline: float = math.inf):
-        super().__init__()
-        self.save, self.deadline = save, deadline
-        self.requested: str | None = None
-        self.reason: str | None = None
-        self._pending = False
-
-    @property
-    def stopped(self) -> bool:
-        return self.reason is not None
-
-    def request(self, reason: str) -> None:
-        self.requested = reason
-
-    def expired(self) -> bool:
-        return self.requested is not None or time.perf_counter() >= self.deadline
-
-    def _init_callback(self) -> None:
-        previous = self.model.after_update  # CheckpointCallback's hook, when it came first
-
-        def after_update() -> None:
-            if previous is not None:
-                previous()
-            if self._pending:
-                self._pending = False
-                self._stop()
-
-        self.model.after_update = after_update
-
-    def _on_step(self) -> bool:
-        return not self.stopped
-
-    def _on_rollout_end(self) -> None:
-        if self.stopped or not self.expired():
-            return
-        if self.model.will_update():
-            self._pending = True
-        else:
-            self._stop()
-
-    def _stop(self) -> None:
-        self.save()
-        self.reason = self.requested or "time limit"
-
-
 class ProgressCallback(BaseCallback):
     """A tqdm bar over the whole run: env steps, episodes, mean training return, steps per second."""
 
@@ -172,40 +120,94 @@ class EvalCallback(BaseCallback):
         return True
 
 
-class CheckpointCallback(BaseCallback):
-    """Every ``freq`` env steps of the stage, ``save()`` right after the next update (or at the rollout's end
-    before learning starts)."""
+class _SaveAfterUpdate(BaseCallback):
+    """``save()`` at the first rollout end where :meth:`due`, right after that rollout's update (or at once
+    before learning starts), so a checkpoint's replay buffer holds every transition collected so far. The
+    model's ``after_update`` hook is chained, so several of these callbacks can share it."""
 
-    def __init__(self, save: Callable[[], None], freq: int, last_step: int):
+    def __init__(self, save: Callable[[], None]):
         super().__init__()
-        self.save, self.freq, self.last_step = save, freq, last_step
+        self.save = save
         self._pending = False
 
+    def due(self) -> bool:
+        raise NotImplementedError
+
+    def _fire(self) -> None:
+        self.save()
+
     def _init_callback(self) -> None:
-        self.model.after_update = self._after_update
+        previous = self.model.after_update
+
+        def after_update() -> None:
+            if previous is not None:
+                previous()
+            if self._pending:
+                self._pending = False
+                self._fire()
+
+        self.model.after_update = after_update
 
     def _on_step(self) -> bool:
         return True
 
     def _on_rollout_end(self) -> None:
-        if self.model.num_timesteps - self.last_step < self.freq:
+        if self._pending or not self.due():
             return
         if self.model.will_update():
             self._pending = True
         else:
-            self._save()
+            self._fire()
 
-    def _after_update(self) -> None:
-        if self._pending:
-            self._pending = False
-            self._save()
 
-    def _save(self) -> None:
+class CheckpointCallback(_SaveAfterUpdate):
+    """Every ``freq`` env steps of the stage, ``save()`` right after the next update (or at the rollout's end
+    before learning starts)."""
+
+    def __init__(self, save: Callable[[], None], freq: int, last_step: int):
+        super().__init__(save)
+        self.freq, self.last_step = freq, last_step
+
+    def due(self) -> bool:
+        return self.model.num_timesteps - self.last_step >= self.freq
+
+    def _fire(self) -> None:
         self.last_step = self.model.num_timesteps
         self.save()
 
-    def _on_training_end(self) -> None:
-        self.model.after_update = None
+
+class StopCallback(_SaveAfterUpdate):
+    """Ends the stage early, at a point a checkpoint holds exactly: the first rollout end after the session's
+    ``deadline`` (``time.perf_counter()``) has passed or :meth:`request` was called (Ctrl-C), right after its
+    update, where ``save()`` writes the checkpoint. SB3 asks its callbacks only after the next vector step, so
+    learning stops there; that step is not in the checkpoint and a resume takes it again. ``reason`` is then
+    "time limit" or the request's reason."""
+
+    def __init__(self, save: Callable[[], None], deadline: float = math.inf):
+        super().__init__(save)
+        self.deadline = deadline
+        self.requested: str | None = None
+        self.reason: str | None = None
+
+    @property
+    def stopped(self) -> bool:
+        return self.reason is not None
+
+    def request(self, reason: str) -> None:
+        self.requested = reason
+
+    def expired(self) -> bool:
+        return self.requested is not None or time.perf_counter() >= self.deadline
+
+    def due(self) -> bool:
+        return not self.stopped and self.expired()
+
+    def _fire(self) -> None:
+        self.save()
+        self.reason = self.requested or "time limit"
+
+    def _on_step(self) -> bool:
+        return not self.stopped
 
 
 def next_multiple(step: int, freq: int) -> int:
