@@ -51,7 +51,7 @@ def test_presets_carry_the_recipe_and_the_defaults_the_old_setup():
         assert cfg.action_mapping == "sigmoid" and cfg.normalize_obs and cfg.normalize_clip == 10.0
         assert cfg.sac.ent_coef == "auto_0.1" and cfg.sac.lr_schedule == "linear"
         assert cfg.env_kwargs == {"termination": {"max_tracking_rms": 0.15}}
-        assert cfg.vec_env == "subproc"
+        assert cfg.vec_env == "workers" and cfg.n_workers == 0  # one worker process per core
     paper, quick = preset("paper", "walk"), preset("quick", "walk")
     assert paper.n_envs == 64 and paper.update_to_data_ratio == pytest.approx(1 / 64)  # SB3 default per vec step
     assert paper.sac.learning_rate == 5e-4 and paper.sac.buffer_size == 1_000_000

@@ -92,23 +92,33 @@ def sac_training_rate(model_name: str | None, frame_skip: int = 10, net_arch=(51
             "simulation_fraction": Timed.seconds / wall, "update_fraction": 1 - Timed.seconds / wall}
 
 
-def recipe_training_rate(model_name: str | None, n_envs: int = 2, env_steps_per_update: int = 64, steps: int = 4000,
-                         method: str = "e2e") -> dict:
-    """Env steps/s of a real ``mshuman train`` stage (the ``quick`` preset's recipe: ``n_envs`` worker
-    processes, VecNormalize, one gradient step per ``env_steps_per_update`` env steps), beside one env's own
-    rate in the same call: ``training_to_envs_ratio`` = training rate / (``n_envs`` × the single env's rate),
-    the physics-bound target being 1.
+def recipe_training_rate(model_name: str | None, n_envs: int = 16, n_workers: int = 2, env_steps_per_update: int = 64,
+                         steps: int = 4000, method: str = "e2e", vec_env: str = "workers") -> dict:
+    """Env steps/s of a real ``mshuman train`` stage (the ``quick`` preset's recipe: ``n_envs`` envs on
+    ``n_workers`` worker processes, VecNormalize, one gradient step per ``env_steps_per_update`` env steps),
+    beside one env's own rate in the same call: ``training_to_envs_ratio`` = training rate / (``n_workers`` ×
+    the single env's rate), the physics-bound target being 1. ``vec_env = "subproc"`` measures SB3's
+    ``SubprocVecEnv`` (one process per env, ``n_workers`` = ``n_envs``) instead.
 
     The training rate is SB3's learn loop alone (sampling with the workers and updates; no evaluation,
-    checkpoint or worker start-up): ``metrics["stages"][...]["training_env_steps_per_s"]``.
+    checkpoint or worker start-up): ``metrics["stages"][...]["training_env_steps_per_s"]``. SB3 samples and
+    updates in turn, so the rate is bounded by ``serial_bound`` = 1 / (1 / (``n_workers`` × single) + update
+    time per env step), with the update time of the same run; ``sampling_efficiency`` = rate / that bound is
+    what the workers and the per-step work between updates lose. The single env's rate is measured on
+    random excitations, the run's on its policy's states; ``run_physics_env_steps_per_s`` = ``n_workers`` ×
+    env steps / the run's own summed env step time (``time_split_s["simulation_s"]``, resets excluded) is the
+    physics bound on the very transitions of the run, and ``training_to_run_physics_ratio`` the rate against it.
     """
     import tempfile
 
     from mshuman.envs.benchmark import compare_step_rates
     from mshuman.training import apply_overrides, preset, train
 
+    if vec_env == "subproc":
+        n_workers = n_envs
     cfg = apply_overrides(preset("quick", "walk", method), {
-        "collect_steps": steps // 2, "train_steps": steps - steps // 2, "n_envs": n_envs, "vec_env": "subproc" if n_envs > 1 else "dummy",
+        "collect_steps": steps // 2, "train_steps": steps - steps // 2, "n_envs": n_envs, "vec_env": vec_env,
+        **({"n_workers": n_workers} if vec_env == "workers" else {}),
         "sac.env_steps_per_update": env_steps_per_update, "sac.learning_starts": min(1000, steps // 4),
         "eval.freq": 10 ** 9, "eval.episodes": 1, "checkpoint_freq": 10 ** 9, "record.steps": 200,
         **({"model": model_name} if model_name else {})})
@@ -117,6 +127,13 @@ def recipe_training_rate(model_name: str | None, n_envs: int = 2, env_steps_per_
         metrics = train(cfg, f"{d}/run", progress=False)
     stage = next(iter(metrics["stages"].values()))
     rate = stage["training_env_steps_per_s"]
-    return {"method": method, "n_envs": n_envs, "env_steps_per_update": env_steps_per_update, "env_steps": stage["env_steps"],
+    update_per_step = stage["update_time_s"] / stage["session_env_steps"]
+    bound = 1.0 / (1.0 / (n_workers * single) + update_per_step)
+    simulation_s = metrics["time_split_s"]["simulation_s"]
+    physics = n_workers * metrics["env_steps"] / simulation_s if simulation_s > 0 else None
+    return {"method": method, "vec_env": vec_env, "n_envs": n_envs, "n_workers": n_workers,
+            "env_steps_per_update": env_steps_per_update, "env_steps": stage["env_steps"],
             "training_env_steps_per_s": rate, "single_env_steps_per_s": single,
-            "training_to_envs_ratio": rate / (n_envs * single)}
+            "update_s_per_env_step": update_per_step, "serial_bound_env_steps_per_s": bound,
+            "sampling_efficiency": rate / bound, "training_to_envs_ratio": rate / (n_workers * single),
+            "run_physics_env_steps_per_s": physics, "training_to_run_physics_ratio": rate / physics if physics else None}

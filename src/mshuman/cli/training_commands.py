@@ -26,6 +26,8 @@ def register(sub) -> None:
     add_model_options(p, variant=False)
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--n-envs", type=int, default=None, metavar="K", help="parallel environments")
+    p.add_argument("--workers", type=int, default=None, metavar="W",
+                   help="processes stepping the --n-envs envs (vec_env workers; default one per CPU core); speed only")
     p.add_argument("--device", default=None, help="torch device: auto | cpu | cuda")
     p.add_argument("--backend", default=None, choices=["cpu", "warp"],
                    help="physics of the training envs: cpu (MuJoCo, the preset's worker processes) or warp "
@@ -86,7 +88,7 @@ def register(sub) -> None:
     p.add_argument("--address", default=None, metavar="ADDR",
                    help="Ray cluster to run on (HEAD:6379, auto, ray://HEAD:10001); default: a local Ray instance")
     p.add_argument("--num-cpus", type=float, default=None, metavar="C",
-                   help="CPUs Ray reserves per run (default: its env processes, 1 unless vec_env=subproc)")
+                   help="CPUs Ray reserves per run (default: its env worker processes, at least 1)")
     p.add_argument("--num-gpus", type=float, default=None, metavar="G",
                    help="GPUs Ray reserves per run (default: 1 with --device cuda, else 0; 0.5 shares a GPU)")
     p.add_argument("--runtime-env", default=None, metavar="JSON",
@@ -127,7 +129,7 @@ def _overrides(args) -> list[str]:
     sets = []
     for opt, key in (("collect_steps", "collect_steps"), ("train_steps", "train_steps"),
                      ("latent_dim", "latent.dim"), ("latent", "latent.kind"), ("seed", "seed"),
-                     ("n_envs", "n_envs"), ("device", "device"), ("train_freq", "sac.train_freq"),
+                     ("n_envs", "n_envs"), ("workers", "n_workers"), ("device", "device"), ("train_freq", "sac.train_freq"),
                      ("gradient_steps", "sac.gradient_steps"), ("model", "model"), ("model_file", "model_file"),
                      ("model_dir", "model_dir")):
         value = getattr(args, opt, None)
@@ -141,7 +143,7 @@ def _overrides(args) -> list[str]:
                 from mshuman.errors import MshumanError
 
                 raise MshumanError(f"--backend {backend} and --set {item.strip()} disagree; give one of them "
-                                   "(--backend warp is vec_env=warp, --backend cpu one of dummy, subproc)")
+                                   "(--backend warp is vec_env=warp, --backend cpu one of dummy, subproc, workers)")
     if backend == "warp":
         sets.append('vec_env="warp"')
     if getattr(args, "warp_device", None) is not None:

@@ -27,17 +27,28 @@ from mshuman.errors import MshumanError
 
 class Timed:
     """Mixed into an SB3 algorithm: ``update_time_s`` and ``rollout_time_s`` (s) accumulate the time of its
-    gradient updates (``train``) and rollouts, ``after_update`` (when set) runs right after each update."""
+    gradient updates (``train``) and rollouts, ``after_update`` (when set) runs right after each update, and
+    the updates run on ``update_threads`` torch threads when that is set (SB3 samples and updates in turn,
+    so while it updates, the env workers wait and their cores are free)."""
 
     def __init__(self, *args, **kwargs):
         self.update_time_s = 0.0
         self.rollout_time_s = 0.0
         self.after_update: Callable[[], None] | None = None
+        self.update_threads: int | None = None
         super().__init__(*args, **kwargs)
 
     def train(self, *args, **kwargs) -> None:
+        import torch
+
+        threads = torch.get_num_threads()
+        if self.update_threads:
+            torch.set_num_threads(self.update_threads)
         t = time.perf_counter()
-        super().train(*args, **kwargs)
+        try:
+            super().train(*args, **kwargs)
+        finally:
+            torch.set_num_threads(threads)
         self.update_time_s += time.perf_counter() - t
         if self.after_update is not None:
             self.after_update()
@@ -49,7 +60,7 @@ class Timed:
         return out
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "after_update", "update_time_s", "rollout_time_s"]
+        return [*super()._excluded_save_params(), "after_update", "update_time_s", "rollout_time_s", "update_threads"]
 
     # ---- SB3's own counters (its private fields, read here only) -----------------------------------------
     @property

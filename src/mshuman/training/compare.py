@@ -54,6 +54,8 @@ def grid_configs(tasks: list[str], methods: list[str], seeds: list[int], preset_
                     cfg = apply_overrides(cfg, overrides)
                 if cfg.torch_threads == 0:
                     cfg.torch_threads = 1  # one thread per process: the processes share the cores
+                if cfg.update_threads == 0:
+                    cfg.update_threads = 1  # the same for the updates
                 out[f"{task}-{method}-seed{seed}"] = cfg.validate()
     return out
 
@@ -64,12 +66,12 @@ BACKENDS = ("process", "ray")
 def run_resources(config: TrainConfig, num_cpus: float | None = None, num_gpus: float | None = None) -> dict:
     """The Ray resource request of one run: ``{"num_cpus": ..., "num_gpus": ...}``.
 
-    ``num_cpus`` defaults to the run's processes (``n_envs`` with ``vec_env="subproc"``, else 1), ``num_gpus``
+    ``num_cpus`` defaults to the run's env processes (``TrainConfig.worker_count``, at least 1), ``num_gpus``
     to 1 when the run's torch device is CUDA, else 0 (Ray then hides the GPUs from the run, so ``device="auto"``
     trains on the CPU). Fractions share a device (``num_gpus=0.5``: two runs per GPU).
     """
     if num_cpus is None:
-        num_cpus = config.n_envs if config.vec_env == "subproc" else 1
+        num_cpus = config.worker_count() or 1
     if num_gpus is None:
         num_gpus = 1 if str(config.device).startswith("cuda") else 0
     if num_cpus <= 0 or num_gpus < 0:

@@ -16,13 +16,15 @@ Presets (:func:`preset`):
 * ``paper`` — the paper's settings (Sec. IV-B) run the way the authors' public SB3 code runs them: SAC
   with policy and Q networks (512, 300) on Walk and ExoWalk and (400, 300) on ProstheticWalk; collection
   stage M = 15M env steps and training stage N = 20M on Walk, M = N = 15M on the other two; latent
-  dimension d = 50; 64 environments in worker processes, one gradient step per 64 env steps (SB3's default
+  dimension d = 50; 64 environments (on one worker process per CPU core: ``vec_env = workers``; the envs'
+  transitions do not depend on how many), one gradient step per 64 env steps (SB3's default
   of one per vector step), learning rate 5e-4 decaying linearly to 0, buffer 1M.
 * ``quick`` — the whole pipeline on a laptop CPU in minutes: M = 40,000 and N = 20,000 steps (about 6 min
   on the legs model with 2 cores), networks (256, 256), batch 256, learning from step 1000, one gradient step
   per 4 env steps on 2 worker processes (at small budgets, steps are what is short: 4 updates per 16 steps
   learnt 2-3 times faster per step than 1, docs/training.md), learning rate 1e-3 decaying linearly, d = 20,
-  evaluation of 5 episodes every 5000 steps, one torch thread (several threads thrash on busy cores).
+  evaluation of 5 episodes every 5000 steps, one torch thread while sampling (several threads thrash on busy
+  cores) and one per core for the updates, during which the env workers wait.
 
 Units: steps are environment (control) steps, summed over parallel envs (SB3's ``num_timesteps``); a stage's
 budget is rounded up to whole rollouts of ``train_freq * n_envs`` steps.
@@ -41,7 +43,7 @@ from mshuman.errors import MshumanError
 from mshuman.settings import AT_LEAST_ONE, FRACTION, NON_NEGATIVE, POSITIVE, check_fields
 
 PRESETS = ("paper", "quick")
-VEC_ENVS = ("dummy", "subproc", "warp")  # how the training envs run (mshuman.training.envs.RunEnvs)
+VEC_ENVS = ("dummy", "subproc", "workers", "warp")  # how the training envs run (mshuman.training.envs.RunEnvs)
 LR_SCHEDULES = ("constant", "linear")
 
 
@@ -123,10 +125,14 @@ class TrainConfig:
     env_id: str | None = None  # Gymnasium id; None: the task's (TASKS)
     env_kwargs: dict[str, Any] = field(default_factory=dict)  # extra gymnasium.make keywords (task config fields)
     n_envs: int = 1  # parallel environments
-    vec_env: str = "dummy"  # dummy (one process) | subproc (one process per env) | warp (n_envs worlds, MuJoCo Warp)
+    vec_env: str = "dummy"  # dummy (one process) | subproc (SB3, one process per env) | workers (n_envs envs on
+    # n_workers processes, mshuman.training.workers) | warp (n_envs worlds, MuJoCo Warp)
+    n_workers: int = 0  # worker processes of vec_env = workers (0: one per CPU core, at most n_envs); speed only
     warp_device: str = "cuda"  # Warp device of vec_env = warp: cuda | cuda:N | cpu (Warp's CPU device, slow)
     device: str = "auto"  # torch device of SAC: auto | cpu | cuda
     torch_threads: int = 0  # torch CPU threads (0: torch's default; 1 avoids thread thrashing on busy CPUs)
+    update_threads: int | None = None  # torch threads during SAC updates, when the env workers wait (None: torch_threads;
+    # 0: one per CPU core)
     action_mapping: str = "affine"  # per-muscle/cluster action -> excitation: affine (a+1)/2 | sigmoid 5(a-0.5)
     normalize_obs: bool = False  # running mean/std observation normalisation (SB3 VecNormalize), per stage
     normalize_clip: float = 10.0  # VecNormalize's clip of the normalised observation
@@ -146,6 +152,24 @@ class TrainConfig:
     @property
     def total_steps(self) -> int:
         return int(self.collect_steps) + int(self.train_steps)
+
+    def worker_count(self) -> int:
+        """Processes stepping the training envs: ``n_workers`` (0: one per CPU core, at most ``n_envs``) for
+        ``vec_env = workers``, ``n_envs`` for ``subproc``, none (0) for the in-process ``dummy`` and ``warp``."""
+        if self.vec_env == "workers":
+            import os
+
+            return int(self.n_workers) or max(1, min(int(self.n_envs), os.cpu_count() or 1))
+        return int(self.n_envs) if self.vec_env == "subproc" and self.n_envs > 1 else 0
+
+    def update_thread_count(self) -> int | None:
+        """Torch threads of the SAC updates: ``update_threads`` (0: one per CPU core), None to keep the
+        process's (``torch_threads``)."""
+        if self.update_threads is None:
+            return None
+        import os
+
+        return int(self.update_threads) or (os.cpu_count() or 1)
 
     def update_schedule(self) -> tuple[int, int]:
         """SB3's ``(train_freq, gradient_steps)``. With ``sac.env_steps_per_update`` = k: k a multiple of
@@ -231,9 +255,19 @@ class TrainConfig:
             if self.task != "walk" or self.gym_id != walk:
                 raise MshumanError(f"the warp backend (vec_env = warp) runs {walk} only; {self.gym_id} is CPU-only "
                                    "(the exoskeleton's PID and bandage forces and the prosthesis' task terms have no "
-                                   "batched version): train it with vec_env subproc or dummy")
+                                   "batched version): train it with vec_env workers, subproc or dummy")
             if not isinstance(self.warp_device, str) or not self.warp_device.split(":")[0] in ("cuda", "cpu"):
                 raise MshumanError(f"warp_device must be cuda, cuda:N or cpu, got {self.warp_device!r}")
+        if self.update_threads is not None and (isinstance(self.update_threads, bool) or not isinstance(self.update_threads, int)
+                                                or self.update_threads < 0):
+            raise MshumanError(f"update_threads must be a whole number >= 0 (0: one per CPU core) or null, got "
+                               f"{self.update_threads!r}")
+        if self.n_workers and self.vec_env != "workers":
+            raise MshumanError(f"n_workers applies to vec_env = workers, this run's vec_env is {self.vec_env!r}; give "
+                               "--set vec_env=workers or drop n_workers")
+        if self.n_workers > self.n_envs:
+            raise MshumanError(f"n_workers = {self.n_workers} is more than n_envs = {self.n_envs}: each worker needs an "
+                               f"env; give --set n_workers={self.n_envs} or fewer (0: one per core)")
         if self.sac.train_freq < 1:
             raise MshumanError(f"sac.train_freq must be >= 1 env step, got {self.sac.train_freq}")
         if self.sac.env_steps_per_update is not None:
@@ -266,7 +300,7 @@ class TrainConfig:
 # Allowed ranges of the numbers (mshuman.settings checks the types too: latent.dim=abc or 2.5 is refused).
 BOUNDS: dict[str, dict[str, tuple]] = {
     "TrainConfig": {"collect_steps": AT_LEAST_ONE, "train_steps": AT_LEAST_ONE, "seed": (0, None, False, False),
-                    "n_envs": AT_LEAST_ONE, "torch_threads": NON_NEGATIVE, "normalize_clip": POSITIVE,
+                    "n_envs": AT_LEAST_ONE, "n_workers": NON_NEGATIVE, "torch_threads": NON_NEGATIVE, "normalize_clip": POSITIVE,
                     "sar_phi": FRACTION, "checkpoint_freq": AT_LEAST_ONE},
     "SacConfig": {"learning_rate": POSITIVE, "buffer_size": AT_LEAST_ONE, "learning_starts": NON_NEGATIVE,
                   "batch_size": AT_LEAST_ONE, "tau": (0.0, 1.0, True, False), "gamma": FRACTION,
@@ -313,19 +347,19 @@ def preset(name: str, task: str = "walk", method: str = "tsht") -> TrainConfig:
         m, n = TASKS[task].paper_steps
         net = TASKS[task].paper_net
         return TrainConfig(task=task, method=method, preset=name, collect_steps=m, train_steps=n,
-                           n_envs=64, vec_env="subproc",
+                           n_envs=64, vec_env="workers",
                            sac=SacConfig(net_arch_pi=list(net), net_arch_qf=list(net), learning_rate=5e-4,
                                          env_steps_per_update=64, **RECIPE_SAC),
                            latent=LatentConfig(dim=50), **recipe)
     return TrainConfig(
         task=task, method=method, preset=name, collect_steps=40_000, train_steps=20_000, device="cpu",
-        n_envs=2, vec_env="subproc",
+        n_envs=2, vec_env="workers",
         sac=SacConfig(net_arch_pi=[256, 256], net_arch_qf=[256, 256], batch_size=256, learning_starts=1000,
                       learning_rate=1e-3, env_steps_per_update=4, buffer_size=300_000, **RECIPE_SAC),
         latent=LatentConfig(dim=20, ae_max_epochs=200, ae_patience=10, ae_max_seconds=30.0),
         record=RecordConfig(steps=10_000, percentile=50.0),
         eval=EvalConfig(freq=5000, episodes=5),
-        checkpoint_freq=20_000, torch_threads=1, **recipe,
+        checkpoint_freq=20_000, torch_threads=1, update_threads=0, **recipe,
     )
 
 

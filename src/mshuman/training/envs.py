@@ -108,11 +108,13 @@ def _stage_env(config_dict: dict, rep_dir: str, monitor_file: str | None, base: 
 
 
 WORKER_MEMORY_GB = 1.0  # about what one worker process holds (torch, SB3, the task): 0.6 GB measured on the legs model
+ENV_MEMORY_GB = 0.1  # each further env in a worker (vec_env = workers): 85-88 MB measured on both MS-Human-700 models
 
 
-def check_worker_memory(n_envs: int, available_gb: float | None = None) -> None:
-    """Refuse ``n_envs`` worker processes that cannot fit in the memory this machine has free (Linux'
-    ``MemAvailable``; no check where it cannot be read), with the number that would fit."""
+def check_worker_memory(n_workers: int, available_gb: float | None = None, envs: int | None = None) -> None:
+    """Refuse ``n_workers`` worker processes holding ``envs`` envs in all (default one each) that cannot fit in
+    the memory this machine has free (Linux' ``MemAvailable``; no check where it cannot be read), with the
+    number that would fit."""
     if available_gb is None:
         try:
             with open("/proc/meminfo") as f:
@@ -120,18 +122,27 @@ def check_worker_memory(n_envs: int, available_gb: float | None = None) -> None:
         except (OSError, StopIteration, ValueError):
             return
         available_gb = kb / 2 ** 20
-    need = n_envs * WORKER_MEMORY_GB
-    if need > available_gb:
-        fit = 2 ** max(0, int(math.log2(max(1.0, available_gb / WORKER_MEMORY_GB))))  # divides the presets' k
-        raise MshumanError(f"{n_envs} worker processes need about {need:.0f} GB of memory and {available_gb:.0f} GB "
-                           f"are free; give --n-envs {fit} (or fewer), which keeps the update ratio per env step "
-                           "(sac.env_steps_per_update)")
+    envs = n_workers if envs is None else envs
+    need = n_workers * WORKER_MEMORY_GB + (envs - n_workers) * ENV_MEMORY_GB
+    if need <= available_gb:
+        return
+    if envs > n_workers:
+        fit = int((available_gb - n_workers * WORKER_MEMORY_GB) / ENV_MEMORY_GB) + n_workers
+        raise MshumanError(f"{envs} envs on {n_workers} worker processes need about {need:.0f} GB of memory and "
+                           f"{available_gb:.0f} GB are free; give --n-envs {max(fit, 1)} (or fewer) or fewer "
+                           "workers (--set n_workers=N)")
+    fit = 2 ** max(0, int(math.log2(max(1.0, available_gb / WORKER_MEMORY_GB))))  # divides the presets' k
+    raise MshumanError(f"{n_workers} worker processes need about {need:.0f} GB of memory and {available_gb:.0f} GB "
+                       f"are free; give --n-envs {fit} (or fewer), which keeps the update ratio per env step "
+                       "(sac.env_steps_per_update), or --set vec_env=workers to put several envs in each process")
 
 
 class RunEnvs:
     """The training and evaluation tasks of one run; tasks are made once and re-wrapped per stage.
 
-    With ``vec_env = "subproc"`` each training env lives in its own process and is made there. With
+    With ``vec_env = "workers"`` the ``n_envs`` training envs live in ``worker_count()`` processes
+    (:class:`~mshuman.training.workers.WorkerVecEnv`), with ``"subproc"`` each in its own process
+    (SB3's ``SubprocVecEnv``); either way they are made there. With
     ``vec_env = "warp"`` the ``n_envs`` training envs are the worlds of one
     :class:`~mshuman.envs.batched.WarpWalkVecEnv` on ``warp_device`` (built once, its kernels compiled once),
     each stage's representation decoding batched actions; evaluation and recording stay on the CPU task.
@@ -176,6 +187,12 @@ class RunEnvs:
             batched = self.warp_env()
             rep = load_representation(batched.template, str(rep_dir))
             self._vec = VecMonitor(SB3WarpVecEnv(batched, rep), filename=str(monitor_dir / f"warp.session{session}"))
+        elif cfg.vec_env == "workers":
+            from mshuman.training.workers import WorkerVecEnv
+
+            check_worker_memory(cfg.worker_count(), envs=cfg.n_envs)
+            fns = [partial(_stage_env, cfg.to_dict(), str(rep_dir), f) for f in files]
+            self._vec = WorkerVecEnv(fns, cfg.worker_count())
         elif cfg.vec_env == "subproc" and cfg.n_envs > 1:
             check_worker_memory(cfg.n_envs)
             fns = [partial(_stage_env, cfg.to_dict(), str(rep_dir), f) for f in files]
@@ -192,6 +209,9 @@ class RunEnvs:
         cfg = self.config
         if cfg.vec_env == "warp":
             return f"{cfg.n_envs} worlds batched on MuJoCo Warp ({cfg.warp_device})"
+        if cfg.vec_env == "workers":
+            w = cfg.worker_count()
+            return f"{cfg.n_envs} env{'s' if cfg.n_envs > 1 else ''} on {w} worker process{'es' if w > 1 else ''}"
         if cfg.vec_env == "subproc" and cfg.n_envs > 1:
             return f"{cfg.n_envs} worker processes"
         return f"{cfg.n_envs} env{'s' if cfg.n_envs > 1 else ''} in this process"
@@ -211,7 +231,7 @@ class RunEnvs:
 
     def close(self) -> None:
         """Close worker processes; give the tasks back to the process's pool."""
-        if self._vec is not None and self.config.vec_env in ("subproc", "warp"):
+        if self._vec is not None and self.config.vec_env in ("subproc", "workers", "warp"):
             self._vec.close()  # worker processes; the Warp buffers
         for env in [b.env for b in self._train_bases or []] + ([self._eval_base] if self._eval_base else []):
             release_task(self.config, env)

@@ -414,6 +414,7 @@ class _Trainer:
             self.say(f"{stage.name}: SAC on '{stage.representation}' ({model.action_space.shape[0]} actions, "
                      f"{model.observation_space.shape[0]} observations) for {budget} env steps on {self.envs.describe()}")
         model.set_logger(configure(str(sdir / "tb"), ["tensorboard"]))
+        model.update_threads = cfg.update_thread_count()
         start_step = int(model.num_timesteps)
         self.rate_from = (offset + start_step, time.perf_counter())
         self.restart_bar(offset + start_step)
@@ -499,6 +500,8 @@ class _Trainer:
             "final_eval_return": stage_evals[-1] if stage_evals else None,
             # env steps per second of SB3's learn loop alone (sampling with the workers, updates), last session
             "training_env_steps_per_s": session_steps / learn_s if learn_s > 0 else None,
+            "session_env_steps": session_steps, "rollout_time_s": model.rollout_time_s,  # the same session's
+            "update_time_s": model.update_time_s,
             "update_to_data_ratio": cfg.update_to_data_ratio,
         }
         self.state["episodes"] = episodes_before + model.episodes

@@ -1,0 +1,212 @@
+"""Many training envs on a few worker processes: an SB3 ``VecEnv`` whose ``n_workers`` processes each step a
+group of the ``n_envs`` envs in turn.
+
+SB3's ``SubprocVecEnv`` (and Gymnasium's ``AsyncVectorEnv``) run one env per process, so every vector step
+pays one pipe round trip per env. On a 2-core machine a legs-model step takes about 1 ms and that round trip
+(two process wake-ups, pickling, the scheduler moving processes between cores) about as much: two
+``SubprocVecEnv`` workers reached 0.42 of two envs' rate (measured, docs/training.md). Neither library has a
+worker holding several envs, so this one is written here; its protocol follows ``SubprocVecEnv``'s, and so
+do its semantics, env by env: after an episode ends the env is reset at once, the last observation is in
+``info["terminal_observation"]`` and ``info["TimeLimit.truncated"]`` says a time limit ended it; ``seed(s)``
+seeds env ``i`` with ``s + i``; ``get_attr``/``set_attr``/``env_method`` reach the envs by their global
+index.
+
+A worker that blocks on its pipe between steps lets its core halt, and on the 2-vCPU VM of our measurements
+the next physics step then runs 25-55 % slower (a 0.3-1 ms sleep between steps of one env, measured). So a
+worker first polls its pipe for ``spin_s`` (2 ms), which covers the main process's work between two vector
+steps, and only then blocks, so an SAC update (tens of ms) costs the cores 2 ms of polling each. With 8 envs
+on each of 2 workers, this took the legs model from 866 to 1261 env steps/s (random actions, one run).
+
+Env ``i`` steps the same states whichever worker holds it, so ``n_workers`` changes speed only, never
+the transitions (tests/training/test_workers.py).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper, VecEnv, VecEnvIndices
+
+
+def split_envs(n_envs: int, n_workers: int) -> list[range]:
+    """The global env indices each of ``n_workers`` workers holds: consecutive, sizes differing by at most 1."""
+    if not 1 <= n_workers <= n_envs:
+        raise ValueError(f"n_workers must lie in [1, n_envs = {n_envs}], got {n_workers}")
+    bounds = np.linspace(0, n_envs, n_workers + 1).round().astype(int)
+    return [range(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
+
+
+def _step(env: gym.Env, action) -> tuple:
+    obs, reward, terminated, truncated, info = env.step(action)
+    done = terminated or truncated
+    info["TimeLimit.truncated"] = truncated and not terminated
+    reset_info = {}
+    if done:
+        info["terminal_observation"] = obs
+        obs, reset_info = env.reset()
+    return obs, reward, done, info, reset_info
+
+
+SPIN_S = 0.002  # s a worker polls its pipe before it blocks (module docstring)
+
+
+def _wait(remote, spin_s: float) -> None:
+    """Return once ``remote`` has a message: poll it for ``spin_s``, then block."""
+    end = time.perf_counter() + spin_s
+    while time.perf_counter() < end:
+        if remote.poll(0):
+            return
+    remote.poll(None)
+
+
+def _worker(remote, parent_remote, env_fns: CloudpickleWrapper, spin_s: float = SPIN_S) -> None:
+    """The loop of one worker process: its envs, then commands until ``close``."""
+    import signal
+
+    from stable_baselines3.common.env_util import is_wrapped
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's: it stops at a checkpoint
+    parent_remote.close()
+    envs = [fn() for fn in env_fns.var]
+    try:
+        while True:
+            _wait(remote, spin_s)
+            cmd, data = remote.recv()
+            if cmd == "step":
+                out = [_step(env, a) for env, a in zip(envs, data)]
+                obs, rewards, dones, infos, reset_infos = zip(*out)
+                remote.send((np.stack(obs), np.array(rewards), np.array(dones), list(infos), list(reset_infos)))
+            elif cmd == "reset":
+                out = [env.reset(seed=s, **({"options": o} if o else {})) for env, (s, o) in zip(envs, data)]
+                remote.send((np.stack([o for o, _ in out]), [i for _, i in out]))
+            elif cmd == "get_attr":
+                name, local = data
+                remote.send([envs[i].get_wrapper_attr(name) for i in local])
+            elif cmd == "set_attr":
+                name, value, local = data
+                for i in local:
+                    setattr(envs[i], name, value)
+                remote.send(None)
+            elif cmd == "env_method":
+                name, args, kwargs, local = data
+                remote.send([envs[i].get_wrapper_attr(name)(*args, **kwargs) for i in local])
+            elif cmd == "is_wrapped":
+                wrapper, local = data
+                remote.send([is_wrapped(envs[i], wrapper) for i in local])
+            elif cmd == "get_spaces":
+                remote.send((envs[0].observation_space, envs[0].action_space))
+            elif cmd == "close":
+                remote.close()
+                break
+            else:
+                raise NotImplementedError(f"worker command {cmd!r}")
+    except EOFError:  # the main process is gone
+        pass
+    finally:
+        for env in envs:
+            env.close()
+
+
+class WorkerVecEnv(VecEnv):
+    """``len(env_fns)`` envs on ``n_workers`` worker processes (module docstring); ``spin_s``: how long an idle
+    worker polls before it blocks. ``start_method`` as in ``SubprocVecEnv`` (default ``spawn``: threads and
+    CUDA in the parent are safe)."""
+
+    def __init__(self, env_fns: Sequence[Callable[[], gym.Env]], n_workers: int, spin_s: float = SPIN_S,
+                 start_method: str = "spawn"):
+        n_envs = len(env_fns)
+        self.groups = split_envs(n_envs, n_workers)
+        self._where = [(w, i - g.start) for w, g in enumerate(self.groups) for i in g]  # global -> (worker, local)
+        ctx = mp.get_context(start_method)
+        self.remotes, self.processes = [], []
+        for g in self.groups:
+            remote, work_remote = ctx.Pipe()
+            fns = CloudpickleWrapper([env_fns[i] for i in g])
+            process = ctx.Process(target=_worker, args=(work_remote, remote, fns, float(spin_s)), daemon=True)
+            process.start()
+            work_remote.close()
+            self.remotes.append(remote)
+            self.processes.append(process)
+        self.waiting = False
+        self.closed = False
+        self.remotes[0].send(("get_spaces", None))
+        observation_space, action_space = self.remotes[0].recv()
+        super().__init__(n_envs, observation_space, action_space)
+
+    @property
+    def n_workers(self) -> int:
+        return len(self.groups)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        for remote, g in zip(self.remotes, self.groups):
+            remote.send(("step", actions[g.start:g.stop]))
+        self.waiting = True
+
+    def step_wait(self):
+        results = [remote.recv() for remote in self.remotes]
+        self.waiting = False
+        obs, rewards, dones, infos, reset_infos = zip(*results)
+        self.reset_infos = [i for part in reset_infos for i in part]
+        return np.concatenate(obs), np.concatenate(rewards), np.concatenate(dones), [i for part in infos for i in part]
+
+    def reset(self):
+        for remote, g in zip(self.remotes, self.groups):
+            remote.send(("reset", [(self._seeds[i], self._options[i]) for i in g]))
+        results = [remote.recv() for remote in self.remotes]
+        self.reset_infos = [i for _, part in results for i in part]
+        self._reset_seeds()
+        self._reset_options()
+        return np.concatenate([obs for obs, _ in results])
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        if self.waiting:
+            for remote in self.remotes:
+                remote.recv()
+        for remote in self.remotes:
+            remote.send(("close", None))
+        for process in self.processes:
+            process.join()
+        for remote in self.remotes:
+            remote.close()
+        self.closed = True
+
+    # ---- the envs by global index ------------------------------------------------------------------------
+    def _by_worker(self, indices: VecEnvIndices) -> list[tuple[int, list[int]]]:
+        """(worker, local indices) for the global ``indices``, in the order the envs are numbered."""
+        per: dict[int, list[int]] = {}
+        for i in self._get_indices(indices):
+            w, local = self._where[i]
+            per.setdefault(w, []).append(local)
+        return sorted(per.items())
+
+    def _ask(self, cmd: str, make_data: Callable[[list[int]], Any], indices: VecEnvIndices) -> list[Any]:
+        targets = self._by_worker(indices)
+        for w, local in targets:
+            self.remotes[w].send((cmd, make_data(local)))
+        return [self.remotes[w].recv() for w, _ in targets]
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        return [v for part in self._ask("get_attr", lambda local: (attr_name, local), indices) for v in part]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        self._ask("set_attr", lambda local: (attr_name, value, local), indices)
+
+    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
+        parts = self._ask("env_method", lambda local: (method_name, method_args, method_kwargs, local), indices)
+        return [v for part in parts for v in part]
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        return [v for part in self._ask("is_wrapped", lambda local: (wrapper_class, local), indices) for v in part]
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return [None] * self.num_envs  # training envs do not render
+
+
+__all__ = ["WorkerVecEnv", "split_envs"]

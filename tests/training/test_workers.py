@@ -1,0 +1,126 @@
+"""WorkerVecEnv: several envs per worker process, with SB3's VecEnv semantics env by env."""
+
+from functools import partial
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from mshuman.errors import MshumanError
+from mshuman.training import apply_overrides, preset
+from mshuman.training.workers import WorkerVecEnv, split_envs
+
+
+def _cartpole():
+    return Monitor(gym.make("CartPole-v1", max_episode_steps=30))
+
+
+def test_split_envs_covers_every_env_once():
+    for n_envs, n_workers in [(1, 1), (2, 2), (5, 2), (16, 3), (64, 7)]:
+        groups = split_envs(n_envs, n_workers)
+        assert len(groups) == n_workers
+        assert [i for g in groups for i in g] == list(range(n_envs))
+        sizes = [len(g) for g in groups]
+        assert max(sizes) - min(sizes) <= 1
+    with pytest.raises(ValueError):
+        split_envs(2, 3)
+
+
+@pytest.fixture(scope="module")
+def pair():
+    """5 envs on 2 workers beside the same 5 in SB3's DummyVecEnv."""
+    workers = WorkerVecEnv([_cartpole] * 5, n_workers=2)
+    dummy = DummyVecEnv([_cartpole] * 5)
+    yield workers, dummy
+    workers.close()
+    dummy.close()
+
+
+def test_steps_equal_dummy_vec_env(pair):
+    workers, dummy = pair
+    assert workers.num_envs == 5 and workers.n_workers == 2
+    for vec in pair:
+        vec.seed(7)
+    np.testing.assert_array_equal(workers.reset(), dummy.reset())
+    rng = np.random.default_rng(0)
+    ends = truncations = 0
+    for _ in range(120):
+        actions = rng.integers(0, 2, size=5)
+        o1, r1, d1, i1 = workers.step(actions)
+        o2, r2, d2, i2 = dummy.step(actions)
+        np.testing.assert_array_equal(o1, o2)
+        np.testing.assert_array_equal(r1, r2)
+        np.testing.assert_array_equal(d1, d2)
+        for a, b, done in zip(i1, i2, d1):
+            assert a["TimeLimit.truncated"] == b["TimeLimit.truncated"]
+            if done:
+                np.testing.assert_array_equal(a["terminal_observation"], b["terminal_observation"])
+                assert a["episode"]["l"] == b["episode"]["l"]
+                ends += 1
+                truncations += a["TimeLimit.truncated"]
+    assert ends > 5 and truncations > 0  # both kinds of episode end were compared
+
+
+def test_attributes_and_methods_by_global_index(pair):
+    workers, _ = pair
+    workers.set_attr("tag", "x", indices=[1, 3])  # env 1 lives on worker 0, env 3 on worker 1
+    assert workers.get_attr("tag", indices=[3, 1]) == ["x", "x"]
+    workers.set_attr("tag", "y", indices=4)
+    assert workers.get_attr("tag", indices=[1, 3, 4]) == ["x", "x", "y"]
+    lengths = workers.env_method("get_episode_lengths")
+    assert len(lengths) == 5
+    assert workers.env_is_wrapped(Monitor) == [True] * 5
+
+
+def test_config_validates_workers():
+    cfg = preset("quick", "walk", "e2e")
+    assert cfg.vec_env == "workers" and 1 <= cfg.worker_count() <= cfg.n_envs
+    assert apply_overrides(cfg, {"n_envs": 16, "n_workers": 2}).validate().worker_count() == 2
+    with pytest.raises(MshumanError, match="more than n_envs"):
+        apply_overrides(cfg, {"n_workers": 3}).validate()
+    with pytest.raises(MshumanError, match="applies to vec_env = workers"):
+        apply_overrides(cfg, {"vec_env": "subproc", "n_workers": 2}).validate()
+    with pytest.raises(MshumanError, match="update_threads"):
+        apply_overrides(cfg, {"update_threads": -1}).validate()
+
+
+def test_memory_check_counts_envs_inside_workers():
+    from mshuman.training.envs import ENV_MEMORY_GB, WORKER_MEMORY_GB, check_worker_memory
+
+    need = 2 * WORKER_MEMORY_GB + 62 * ENV_MEMORY_GB
+    check_worker_memory(2, available_gb=need + 0.5, envs=64)  # fits
+    with pytest.raises(MshumanError, match="64 envs on 2 worker processes"):
+        check_worker_memory(2, available_gb=need - 1.0, envs=64)
+
+
+def test_update_threads_are_set_for_updates_only():
+    import torch
+    from stable_baselines3 import SAC
+
+    from mshuman.training.algorithms import Timed
+
+    seen = []
+
+    class Probe(SAC):  # sits below Timed: sees the threads Timed.train set
+        def train(self, *a, **k):
+            seen.append(torch.get_num_threads())
+            return super().train(*a, **k)
+
+    class TimedProbe(Timed, Probe):
+        pass
+
+    env = DummyVecEnv([partial(gym.make, "Pendulum-v1")])
+    model = TimedProbe("MlpPolicy", env, learning_starts=0, buffer_size=500, batch_size=32,
+                       policy_kwargs={"net_arch": [16]}, device="cpu")
+    model.update_threads = 2
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        model.learn(20)
+        after = torch.get_num_threads()
+    finally:
+        torch.set_num_threads(before)
+    assert seen and set(seen) == {2}
+    assert after == 1  # sampling keeps the process's own setting
