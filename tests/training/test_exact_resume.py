@@ -20,10 +20,13 @@ def _evals(run):
             for r in json.loads((run / "eval.json").read_text())]
 
 
+WORKERS = {"vec_env": "workers", "n_envs": 4, "n_workers": 2, "sac.env_steps_per_update": 8}  # 2 envs per worker
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("method", ["e2e", "tsht"])
-def test_resume_after_a_kill_gives_the_uninterrupted_evaluations(tmp_path, monkeypatch, method):
-    cfg = tiny_config("walk", method, checkpoint_freq=48, **{"eval.freq": 48})
+@pytest.mark.parametrize("method, envs", [("e2e", {}), ("tsht", {}), ("e2e", WORKERS)], ids=["e2e", "tsht", "e2e-workers"])
+def test_resume_after_a_kill_gives_the_uninterrupted_evaluations(tmp_path, monkeypatch, method, envs):
+    cfg = tiny_config("walk", method, checkpoint_freq=48, **{"eval.freq": 48}, **envs)
     whole = train(cfg, tmp_path / "whole", progress=False)
     save = RunDirectory.save_checkpoint
     calls = []

@@ -18,7 +18,7 @@ steps, and only then blocks, so an SAC update (tens of ms) costs the cores 2 ms 
 on each of 2 workers, this took the legs model from 866 to 1261 env steps/s (random actions, one run).
 
 Env ``i`` steps the same states whichever worker holds it, so ``n_workers`` changes speed only, never
-the transitions (tests/training/test_workers.py).
+the transitions (tests/training/test_workers.py steps it beside SB3's ``DummyVecEnv`` and compares).
 """
 
 from __future__ import annotations
