@@ -69,15 +69,10 @@ def _one_torch_thread():
 @pytest.fixture(scope="session")
 def offscreen() -> None:
     """Skip where MuJoCo cannot render offscreen (the README's system libraries missing); CI has them."""
-    import mujoco
+    from mshuman.models.rendering import rendering_problem
 
-    from mshuman.errors import MshumanError
-    from mshuman.models.rendering import make_renderer
-
-    model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='1'/></worldbody></mujoco>")
-    try:
-        make_renderer(model, height=8, width=8).close()
-    except MshumanError as exc:
+    problem = rendering_problem()
+    if problem:
         if os.environ.get("MSHUMAN_REQUIRE_RENDERING") == "1":  # CI: the libraries are installed, so this is a bug
-            pytest.fail(f"MSHUMAN_REQUIRE_RENDERING=1 but {exc}")
-        pytest.skip(f"no offscreen rendering here: {exc}")
+            pytest.fail(f"MSHUMAN_REQUIRE_RENDERING=1 but {problem}")
+        pytest.skip(f"no offscreen rendering here: {problem}")

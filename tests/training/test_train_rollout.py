@@ -91,6 +91,31 @@ def test_demo_writes_its_outputs(tmp_path, capsys, offscreen):
 
 
 @pytest.mark.slow
+def test_demo_without_rendering_makes_everything_but_the_video(tmp_path, capsys, monkeypatch):
+    from training_helpers import TINY, best_model
+
+    from mshuman.analysis import demo
+    from mshuman.errors import MshumanError
+    from mshuman.models import rendering
+
+    def no_gl(model, **kwargs):
+        raise MshumanError("offscreen rendering failed (no EGL); it needs EGL and Mesa (sudo apt-get install libegl1)")
+
+    monkeypatch.setattr(rendering, "make_renderer", no_gl)
+    assert "apt-get install libegl1" in rendering.rendering_problem()
+    sets = [f"{k}={json.dumps(v)}" for k, v in TINY.items()]
+    summary = demo.run_demo(tmp_path / "demo", overrides=sets, progress=False, video_seconds=0.5, episodes=1,
+                            **best_model())
+    assert summary["video"] is None and "libegl1" in summary["no_video"]
+    assert not (tmp_path / "demo" / "demo.mp4").exists()
+    for key in ("learning_curve", "joint_angles"):
+        assert (tmp_path / "demo" / summary[key].split("/")[-1]).stat().st_size > 1000, key
+    assert "demo: no video: offscreen rendering failed" in capsys.readouterr().err
+    demo.print_summary(summary)
+    assert "video           none" in capsys.readouterr().out
+
+
+@pytest.mark.slow
 def test_pack_copies_one_policy_that_eval_loads(trained_runs, tmp_path, capsys):
     from mshuman.errors import MshumanError
     from mshuman.training.evaluation import evaluate_episodes, load_policy

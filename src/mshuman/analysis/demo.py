@@ -69,9 +69,9 @@ def run_demo(out: str | Path = "mshuman-demo", *, model: str | None = None, mode
     Returns a dict of the output paths and the evaluation summary (also written to ``out/summary.json``).
     """
     from mshuman.analysis.comparison import load_run, plot_learning_curves
-    from mshuman.models.rendering import write_video
+    from mshuman.models.rendering import rendering_problem
     from mshuman.training.config import apply_overrides, preset
-    from mshuman.training.evaluation import evaluate_episodes, load_policy, rollout
+    from mshuman.training.evaluation import evaluate_episodes, load_policy
     from mshuman.training.runner import train
 
     from mshuman.models.registry import locate
@@ -89,6 +89,9 @@ def run_demo(out: str | Path = "mshuman-demo", *, model: str | None = None, mode
     cfg.model, cfg.model_dir, cfg.model_file = model, model_dir, model_file
     if overrides:
         cfg = apply_overrides(cfg, overrides)
+    no_video = rendering_problem()
+    if no_video:  # said before the minutes of training: everything else is made, the video is not
+        print(f"demo: no video: {no_video}", file=sys.stderr)
     metrics = train(cfg, run_dir, force=(run_dir / "config.json").is_file(), progress=progress)
     print(f"demo: evaluating ({episodes} deterministic episodes) ...", file=sys.stderr)
     env, predict = load_policy(run_dir)
@@ -96,29 +99,46 @@ def run_demo(out: str | Path = "mshuman-demo", *, model: str | None = None, mode
     baselines = evaluate_baselines(task_of(env), episodes, seed=0)
     curve = plot_learning_curves([load_run(run_dir)], out / "learning_curve.png")
     base = env.unwrapped
-    frames: list = []
-    eps = []
-    every = 2  # 25 frames per second of simulated time at the 50 Hz control rate
-    while len(frames) * base.control_dt * every < video_seconds and len(eps) < 10:
-        eps += rollout(env, predict, 1, seed=len(eps), frames=frames, render_every=every)
+    video, video_s, eps = demo_video(env, predict, out / "demo.mp4", video_seconds, can_render=not no_video)
     longest = max(eps, key=lambda e: len(e["time"]))  # the plot of the longest episode, not the first
     joints = plot_joint_angles(longest, base.model, base.profile.joint_names, out / "joint_angles.png",
                                title=f"TSHT after {metrics['env_steps']} steps ({metrics['model']}), "
                                      f"longest of {len(eps)} episodes")
-    video = write_video(frames, out / "demo.mp4", fps=1.0 / (base.control_dt * every))
     summary = {
         "run": str(run_dir), "model": metrics["model"], "model_note": metrics["model_note"],
         "env_steps": metrics["env_steps"], "wall_time_s": metrics["wall_time_s"],
         "max_eval_return": metrics["max_eval_return"], "final_eval_return": metrics["final_eval_return"],
         "evaluation": {k: evaluation[k] for k in ("returns", "lengths", "tracking_rms", "return_mean")},
         "baselines": {k: {m: b[m] for m in ("returns", "lengths", "return_mean")} for k, b in baselines.items()},
-        "learning_curve": str(curve), "joint_angles": str(joints), "video": str(video),
-        "video_seconds": len(frames) * base.control_dt * every, "metrics": str(run_dir / "metrics.json"),
+        "learning_curve": str(curve), "joint_angles": str(joints), "video": str(video) if video else None,
+        "video_seconds": video_s, "no_video": no_video, "metrics": str(run_dir / "metrics.json"),
         "tensorboard": str(run_dir / "train" / "tb"),
     }
     write_json_atomic(out / "summary.json", summary)
     env.close()
     return summary
+
+
+def demo_video(env, predict, path: Path, seconds: float, can_render: bool = True) -> tuple[Path | None, float, list]:
+    """Episodes of ``predict`` from seeds 0, 1, ... until ``seconds`` of simulated time are drawn (at most 10),
+    as an MP4 at 25 frames per second of simulated time; ``(path, seconds drawn, episodes)``. Without
+    rendering (``can_render`` False) the same episodes are run undrawn (for the joint-angle plot) and the path
+    is None."""
+    from mshuman.models.rendering import write_video
+    from mshuman.training.evaluation import rollout
+
+    base = env.unwrapped
+    every = 2  # 25 frames per second of simulated time at the 50 Hz control rate
+    if not can_render:
+        eps = []
+        while sum(len(e["time"]) for e in eps) * base.control_dt < seconds and len(eps) < 10:
+            eps += rollout(env, predict, 1, seed=len(eps))
+        return None, 0.0, eps
+    frames: list = []
+    eps = []
+    while len(frames) * base.control_dt * every < seconds and len(eps) < 10:
+        eps += rollout(env, predict, 1, seed=len(eps), frames=frames, render_every=every)
+    return write_video(frames, path, fps=1.0 / (base.control_dt * every)), len(frames) * base.control_dt * every, eps
 
 
 def print_summary(summary: dict) -> None:
@@ -134,7 +154,9 @@ def print_summary(summary: dict) -> None:
         f"  run directory   {summary['run']}   (config, models, metrics.json, eval.csv, train.log)",
         f"  learning curve  {summary['learning_curve']}",
         f"  joint angles    {summary['joint_angles']}",
-        f"  video           {summary['video']}  ({summary['video_seconds']:.1f} s)",
+        (f"  video           {summary['video']}  ({summary['video_seconds']:.1f} s)" if summary["video"] else
+         "  video           none: offscreen rendering is not available here (the message above says what to "
+         "install)"),
         f"  TensorBoard     tensorboard --logdir {summary['tensorboard']}",
         ("  A run this short does not walk; docs/training.md gives the budgets and times of longer runs "
          "(mshuman train --collect-steps M --train-steps N)."),

@@ -40,6 +40,17 @@ def make_renderer(model: mujoco.MjModel, **kwargs) -> mujoco.Renderer:
         ) from exc
 
 
+def rendering_problem() -> str | None:
+    """Why offscreen rendering cannot work here (the message of :func:`make_renderer`), or None where it can:
+    a 8 x 8 frame of a one-geom model is tried."""
+    model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='1'/></worldbody></mujoco>")
+    try:
+        make_renderer(model, height=8, width=8).close()
+    except MshumanError as exc:
+        return str(exc)
+    return None
+
+
 class Recorder:
     """Renders frames of one model; reuse it for a video."""
 
