@@ -34,11 +34,18 @@ def test_bench_json_reports_all_figures(capsys, ms_human_dir, monkeypatch):
     assert r["memory_mb_per_env"] > 50
     assert all(c["seconds_per_update"] > 0 for c in r["sac_update_cost"])
     assert r["sac_training"][1]["update_to_data"] == pytest.approx(1 / 8)
-    rt = r["recipe_training"]  # a real `mshuman train` stage with 2 worker processes and 1 update per 64 steps
-    assert (rt["n_envs"], rt["env_steps_per_update"], rt["env_steps"]) == (2, 64, 2048)
+    rt = r["recipe_training"]  # a real `mshuman train` stage: 8 envs on each of 2 workers, 1 update per 64 steps
+    assert (rt["vec_env"], rt["n_envs"], rt["n_workers"]) == ("workers", 16, 2)
+    assert (rt["env_steps_per_update"], rt["env_steps"]) == (64, 2048)
     assert rt["training_env_steps_per_s"] > 0 and rt["single_env_steps_per_s"] > 0
     assert rt["training_to_envs_ratio"] == pytest.approx(
         rt["training_env_steps_per_s"] / (2 * rt["single_env_steps_per_s"]))
+    assert rt["update_s_per_env_step"] > 0  # the run learnt (updates after learning_starts)
+    assert rt["serial_bound_env_steps_per_s"] == pytest.approx(
+        1 / (1 / (2 * rt["single_env_steps_per_s"]) + rt["update_s_per_env_step"]))
+    assert rt["sampling_efficiency"] == pytest.approx(rt["training_env_steps_per_s"] / rt["serial_bound_env_steps_per_s"])
+    assert rt["training_to_run_physics_ratio"] == pytest.approx(
+        rt["training_env_steps_per_s"] / rt["run_physics_env_steps_per_s"])
     settings = {s["setting"]: s for s in r["physics_settings"]}
     assert settings["released (Euler, 100 it.)"]["accuracy_loss_deg"] == 0.0
     assert settings["released (Euler, 100 it.)"]["stable"]  # the released model stays stable from the start state
