@@ -127,18 +127,15 @@ def demo_video(env, predict, path: Path, seconds: float, can_render: bool = True
     from mshuman.models.rendering import write_video
     from mshuman.training.evaluation import rollout
 
-    base = env.unwrapped
+    dt = env.unwrapped.control_dt
     every = 2  # 25 frames per second of simulated time at the 50 Hz control rate
-    if not can_render:
-        eps = []
-        while sum(len(e["time"]) for e in eps) * base.control_dt < seconds and len(eps) < 10:
-            eps += rollout(env, predict, 1, seed=len(eps))
-        return None, 0.0, eps
-    frames: list = []
-    eps = []
-    while len(frames) * base.control_dt * every < seconds and len(eps) < 10:
+    frames: list | None = [] if can_render else None
+    eps: list = []
+    while sum(len(e["time"]) for e in eps) * dt < seconds and len(eps) < 10:
         eps += rollout(env, predict, 1, seed=len(eps), frames=frames, render_every=every)
-    return write_video(frames, path, fps=1.0 / (base.control_dt * every)), len(frames) * base.control_dt * every, eps
+    if frames is None:
+        return None, 0.0, eps
+    return write_video(frames, path, fps=1.0 / (dt * every)), len(frames) * dt * every, eps
 
 
 def print_summary(summary: dict) -> None:

@@ -103,7 +103,7 @@ def reference_playback(env, cycles: float = 1.0, start_phase: float = 0.0) -> di
     prosthesis ``crutch_tip_height`` and ``prosthetic_foot_height`` m above the floor) and ``deepest``, the
     geom pair of the deepest contact.
     """
-    from mshuman.models import exo, prosthesis
+    from mshuman.models import prosthesis
     from mshuman.motion.kinematics import lowest_points
 
     if not (math.isfinite(cycles) and cycles > 0):

@@ -283,7 +283,6 @@ def _left_axis(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
 
 def muscle_region(model: mujoco.MjModel, actuator: int, data: mujoco.MjData) -> str:
     """Region from the bodies the path touches: a limb muscle stays within its limb and girdle."""
-    name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, actuator)
     bodies = _muscle_bodies(model, actuator)
     classes = {_body_class(mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b) or "") for b in bodies}
     if "neck" in classes:

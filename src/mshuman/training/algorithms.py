@@ -39,16 +39,18 @@ class Timed:
         super().__init__(*args, **kwargs)
 
     def train(self, *args, **kwargs) -> None:
-        import torch
-
-        threads = torch.get_num_threads()
-        if self.update_threads:
-            torch.set_num_threads(self.update_threads)
         t = time.perf_counter()
-        try:
+        if self.update_threads:
+            import torch
+
+            threads = torch.get_num_threads()
+            torch.set_num_threads(self.update_threads)
+            try:
+                super().train(*args, **kwargs)
+            finally:
+                torch.set_num_threads(threads)
+        else:
             super().train(*args, **kwargs)
-        finally:
-            torch.set_num_threads(threads)
         self.update_time_s += time.perf_counter() - t
         if self.after_update is not None:
             self.after_update()

@@ -258,10 +258,6 @@ class TrainConfig:
                                    "batched version): train it with vec_env workers, subproc or dummy")
             if not isinstance(self.warp_device, str) or not self.warp_device.split(":")[0] in ("cuda", "cpu"):
                 raise MshumanError(f"warp_device must be cuda, cuda:N or cpu, got {self.warp_device!r}")
-        if self.update_threads is not None and (isinstance(self.update_threads, bool) or not isinstance(self.update_threads, int)
-                                                or self.update_threads < 0):
-            raise MshumanError(f"update_threads must be a whole number >= 0 (0: one per CPU core) or null, got "
-                               f"{self.update_threads!r}")
         if self.n_workers and self.vec_env != "workers":
             raise MshumanError(f"n_workers applies to vec_env = workers, this run's vec_env is {self.vec_env!r}; give "
                                "--set vec_env=workers or drop n_workers")
@@ -300,7 +296,8 @@ class TrainConfig:
 # Allowed ranges of the numbers (mshuman.settings checks the types too: latent.dim=abc or 2.5 is refused).
 BOUNDS: dict[str, dict[str, tuple]] = {
     "TrainConfig": {"collect_steps": AT_LEAST_ONE, "train_steps": AT_LEAST_ONE, "seed": (0, None, False, False),
-                    "n_envs": AT_LEAST_ONE, "n_workers": NON_NEGATIVE, "torch_threads": NON_NEGATIVE, "normalize_clip": POSITIVE,
+                    "n_envs": AT_LEAST_ONE, "n_workers": NON_NEGATIVE, "torch_threads": NON_NEGATIVE,
+                    "update_threads": NON_NEGATIVE, "normalize_clip": POSITIVE,
                     "sar_phi": FRACTION, "checkpoint_freq": AT_LEAST_ONE},
     "SacConfig": {"learning_rate": POSITIVE, "buffer_size": AT_LEAST_ONE, "learning_starts": NON_NEGATIVE,
                   "batch_size": AT_LEAST_ONE, "tau": (0.0, 1.0, True, False), "gamma": FRACTION,

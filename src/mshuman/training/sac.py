@@ -148,6 +148,9 @@ class _SaveAfterUpdate(BaseCallback):
 
         self.model.after_update = after_update
 
+    def _on_training_end(self) -> None:
+        self.model.after_update = None  # the chain holds this stage's callbacks: not the next learn's
+
     def _on_step(self) -> bool:
         return True
 

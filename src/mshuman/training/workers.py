@@ -4,7 +4,8 @@ group of the ``n_envs`` envs in turn.
 SB3's ``SubprocVecEnv`` (and Gymnasium's ``AsyncVectorEnv``) run one env per process, so every vector step
 pays one pipe round trip per env. On a 2-core machine a legs-model step takes about 1 ms and that round trip
 (two process wake-ups, pickling, the scheduler moving processes between cores) about as much: two
-``SubprocVecEnv`` workers reached 0.42 of two envs' rate (measured, docs/training.md). Neither library has a
+``SubprocVecEnv`` workers stepped 691 env steps/s where one env alone in one process stepped 829 (random
+actions, one run): 0.42 of two envs' rate. Neither library has a
 worker holding several envs, so this one is written here; its protocol follows ``SubprocVecEnv``'s, and so
 do its semantics, env by env: after an episode ends the env is reset at once, the last observation is in
 ``info["terminal_observation"]`` and ``info["TimeLimit.truncated"]`` says a time limit ended it; ``seed(s)``
