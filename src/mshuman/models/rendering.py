@@ -28,16 +28,25 @@ def facing_direction(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
     return v / n if n > 1e-9 else np.array([1.0, 0.0, 0.0])
 
 
+_NO_GL: list[str] = []  # the message of this process's failed OpenGL start, once there was one
+
+
 def make_renderer(model: mujoco.MjModel, **kwargs) -> mujoco.Renderer:
-    """``mujoco.Renderer(model, **kwargs)``; without an OpenGL platform, one message saying what to install."""
+    """``mujoco.Renderer(model, **kwargs)``; without an OpenGL platform, one message saying what to install.
+
+    A failed start is not retried: without the EGL libraries the first ``mujoco.Renderer`` raises (PyOpenGL
+    finds no EGL), and a second one in the same process aborts it (measured with the libraries hidden), so
+    every later call raises the first message again."""
+    if _NO_GL:
+        raise MshumanError(_NO_GL[0])
     try:
         return mujoco.Renderer(model, **kwargs)
     except Exception as exc:  # no OpenGL platform (missing EGL/Mesa libraries, no display for glfw)
-        raise MshumanError(
+        _NO_GL.append(
             f"offscreen rendering failed ({exc}); it needs EGL and Mesa (Debian/Ubuntu: sudo apt-get install libegl1 "
             "libegl-mesa0 libgl1-mesa-dri) with MUJOCO_GL=egl (mshuman's default), or OSMesa (libosmesa6) with "
-            "MUJOCO_GL=osmesa"
-        ) from exc
+            "MUJOCO_GL=osmesa")
+        raise MshumanError(_NO_GL[0]) from exc
 
 
 def rendering_problem() -> str | None:
