@@ -68,3 +68,21 @@ def test_loading_into_other_muscles_is_refused(stand_in, tmp_path):
         make_representation(stand_in, "latent")
     with pytest.raises(MshumanError, match="unknown action representation"):
         make_representation(stand_in, "joint-torques")
+
+
+@pytest.mark.parametrize("kind", sorted(REPRESENTATIONS))
+@pytest.mark.parametrize("mapping", ["affine", "sigmoid"])
+def test_decode_of_a_tensor_equals_decode_of_the_array(kind, mapping, stand_in):
+    """The batched GPU backend decodes torch tensors where they are: the same excitations as NumPy's float64
+    decode (to float32 rounding for float32 batches), in the tensor's dtype."""
+    import torch
+
+    latent = fit_latent(np.clip(np.random.default_rng(3).uniform(0, 1, (300, stand_in.n_muscles)), 0, 1),
+                        "autoencoder", dim=3, max_epochs=3) if kind == "latent" else _latent(stand_in)
+    rep = make_representation(stand_in, kind, latent=latent, phi=0.5, mapping=mapping)
+    a = np.random.default_rng(4).uniform(-1.2, 1.2, (7, rep.dim))  # beyond the box too: the clipping
+    expected = rep.decode(a)
+    for dtype, tol in ((torch.float64, 1e-12), (torch.float32, 2e-6)):
+        u = rep.decode(torch.as_tensor(a, dtype=dtype))
+        assert isinstance(u, torch.Tensor) and u.dtype == dtype and u.shape == expected.shape
+        np.testing.assert_allclose(u.numpy(), expected, atol=tol if kind != "latent" else 2e-6)

@@ -12,8 +12,10 @@ written once in :func:`excitation_from_action`): ``affine``, ``u = (a + 1) / 2``
 at 0.5), or ``sigmoid``, ``u = 1 / (1 + exp(-5 (a - 0.5)))`` (a = 0 gives 0.076, a = -1 almost nothing, a = 1
 0.92: the action normalisation of the authors' public SB3 code for MS-Human-700, msgym's ``MuscleNormWrapper``).
 A representation records its mapping in ``representation.json``. Latent actions are decoded by the fitted
-decoder (see :mod:`mshuman.actions.latent`). ``decode`` works on batches ``(B, dim) -> (B, n)``;
-``action`` (Gymnasium's hook) decodes one action and remembers it as ``last_excitation``.
+decoder (see :mod:`mshuman.actions.latent`). ``decode`` works on batches ``(B, dim) -> (B, n)``: NumPy
+arrays (float64) or torch tensors, which stay on their device and dtype (the batched GPU backend decodes
+there; the fitted arrays are copied to the device once, :func:`constant_like`); ``action`` (Gymnasium's
+hook) decodes one action and remembers it as ``last_excitation``.
 
 A saved representation is a directory holding ``representation.json`` (kind, dimensions, parameters and
 the muscle names it was made for) and, for fitted ones, the fitted arrays/weights; :func:`load_representation`
@@ -39,16 +41,47 @@ EXCITATION_MAPPINGS = ("affine", "sigmoid")
 SIGMOID_GAIN, SIGMOID_CENTRE = 5.0, 0.5  # msgym's MuscleNormWrapper: sigmoid(5 (a - 0.5))
 
 
-def excitation_from_action(a: np.ndarray, mapping: str = "affine") -> np.ndarray:
-    """Excitations in [0, 1] from policy actions in [-1, 1] (module docstring).
+def is_tensor(x) -> bool:
+    """Whether ``x`` is a torch tensor (without importing torch where it is not loaded)."""
+    return type(x).__module__.partition(".")[0] == "torch"
+
+
+def as_batch(x):
+    """``x`` as the array ``decode`` computes on: a torch tensor as it is, anything else as float64 NumPy."""
+    return x if is_tensor(x) else np.asarray(x, dtype=np.float64)
+
+
+def clip(x, low: float, high: float):
+    """``np.clip`` or ``Tensor.clamp``, whichever ``x`` is."""
+    return x.clamp(low, high) if is_tensor(x) else np.clip(x, low, high)
+
+
+def constant_like(owner, name: str, array: np.ndarray, like):
+    """The fitted ``array`` in the kind of ``like``: itself for NumPy, for a tensor a copy on ``like``'s device
+    (floating arrays in its dtype) made once and kept on ``owner`` (the next batch reuses it)."""
+    if not is_tensor(like):
+        return array
+    import torch
+
+    cache = owner.__dict__.setdefault("_device_constants", {})
+    dtype = like.dtype if np.issubdtype(np.asarray(array).dtype, np.floating) else torch.long
+    key = (name, str(like.device), dtype)
+    if key not in cache:
+        cache[key] = torch.as_tensor(np.asarray(array), device=like.device).to(dtype)
+    return cache[key]
+
+
+def excitation_from_action(a, mapping: str = "affine"):
+    """Excitations in [0, 1] from policy actions in [-1, 1] (module docstring); NumPy (float64) or a tensor.
 
     ``affine``: ``clip((a + 1) / 2, 0, 1)``; ``sigmoid``: ``1 / (1 + exp(-5 (clip(a, -1, 1) - 0.5)))``.
     """
-    a = np.asarray(a, dtype=np.float64)
+    a = as_batch(a)
     if mapping == "affine":
-        return np.clip((a + 1.0) * 0.5, 0.0, 1.0)
+        return clip((a + 1.0) * 0.5, 0.0, 1.0)
     if mapping == "sigmoid":
-        return 1.0 / (1.0 + np.exp(-SIGMOID_GAIN * (np.clip(a, -1.0, 1.0) - SIGMOID_CENTRE)))
+        z = -SIGMOID_GAIN * (clip(a, -1.0, 1.0) - SIGMOID_CENTRE)
+        return 1.0 / (1.0 + (z.exp() if is_tensor(z) else np.exp(z)))
     raise MshumanError(f"unknown excitation mapping {mapping!r}; choose one of {', '.join(EXCITATION_MAPPINGS)}")
 
 
@@ -107,7 +140,8 @@ class ActionRepresentation(gym.ActionWrapper):
 
     @abstractmethod
     def decode(self, actions: np.ndarray) -> np.ndarray:
-        """Excitations ``(B, n_muscles)`` in [0, 1] for policy actions ``(B, dim)`` in [-1, 1]."""
+        """Excitations ``(B, n_muscles)`` in [0, 1] for policy actions ``(B, dim)`` in [-1, 1] (NumPy, or a
+        tensor decoded on its device)."""
 
     def action(self, action: np.ndarray) -> np.ndarray:
         u = self.decode(np.asarray(action, dtype=np.float64).reshape(1, self.dim))[0]

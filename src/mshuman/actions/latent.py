@@ -30,7 +30,7 @@ from typing import ClassVar
 import gymnasium as gym
 import numpy as np
 
-from mshuman.actions.base import ActionRepresentation, register_representation
+from mshuman.actions.base import ActionRepresentation, as_batch, clip, constant_like, is_tensor, register_representation
 from mshuman.errors import MshumanError
 from mshuman.io import atomic_path, read_json, read_npz, save_npz_atomic, write_json_atomic
 
@@ -167,7 +167,9 @@ class PcaIcaLatent(LatentModel):
         return np.asarray(x, float) @ self.enc_w + self.enc_b
 
     def decode(self, z: np.ndarray) -> np.ndarray:
-        return np.clip(np.asarray(z, float) @ self.dec_w + self.dec_b, 0.0, 1.0)
+        z = as_batch(z)
+        return clip(z @ constant_like(self, "dec_w", self.dec_w, z) + constant_like(self, "dec_b", self.dec_b, z),
+                    0.0, 1.0)
 
     def _save_arrays(self, path: Path) -> None:
         save_npz_atomic(path / "pca_ica.npz", enc_w=self.enc_w, enc_b=self.enc_b, dec_w=self.dec_w,
@@ -260,6 +262,17 @@ class AutoencoderLatent(LatentModel):
             return self.net.encoder(self._standardise(x)).numpy().astype(np.float64)
 
     def decode(self, z: np.ndarray) -> np.ndarray:
+        if is_tensor(z):  # on z's device: a copy of the decoder there, made once
+            nets = self.__dict__.setdefault("_device_decoders", {})
+            key = str(z.device)
+            if key not in nets:
+                import copy
+
+                nets[key] = copy.deepcopy(self.net.decoder).to(z.device)
+            with self._torch.no_grad():
+                y = nets[key](z.float())
+            y = y * constant_like(self, "std", self.std, y) + constant_like(self, "mean", self.mean, y)
+            return y.clamp(0.0, 1.0).to(z.dtype)
         with self._torch.no_grad():
             y = self.net.decoder(self._torch.as_tensor(np.asarray(z, np.float32))).numpy()
         return np.clip(y * self.std + self.mean, 0.0, 1.0).astype(np.float64)

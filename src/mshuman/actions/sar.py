@@ -20,6 +20,8 @@ import numpy as np
 
 from mshuman.actions.base import (
     ActionRepresentation,
+    as_batch,
+    clip,
     register_representation,
 )
 from mshuman.actions.latent import LatentModel
@@ -52,10 +54,10 @@ class SarActions(ActionRepresentation):
         super().__init__(env, dim=latent.dim + n, mapping=mapping)
 
     def decode(self, actions: np.ndarray) -> np.ndarray:
-        a = np.asarray(actions, dtype=np.float64)
+        a = as_batch(actions)
         synergy = self.latent.decode(a[:, : self.latent_dim])
         direct = self.to_excitation(a[:, self.latent_dim:])
-        return np.clip(self.phi * synergy + (1.0 - self.phi) * direct, 0.0, 1.0)
+        return clip(self.phi * synergy + (1.0 - self.phi) * direct, 0.0, 1.0)
 
     def params(self) -> dict:
         return {"phi": self.phi, "latent_dim": self.latent_dim, "latent_kind": self.latent.kind,

@@ -23,6 +23,9 @@ import numpy as np
 
 from mshuman.actions.base import (
     ActionRepresentation,
+    as_batch,
+    clip,
+    constant_like,
     register_representation,
 )
 from mshuman.errors import MshumanError
@@ -84,8 +87,9 @@ class SynergyActions(ActionRepresentation):
 
     def f_c(self, cluster_actions: np.ndarray) -> np.ndarray:
         """The paper's ``f_c``: excitations ``(B, n)`` from cluster actions ``u_c`` ``(B, dim)`` in [0, 1]."""
-        u_c = np.asarray(cluster_actions, dtype=np.float64)
-        return np.clip(u_c[..., self.owner] * self.weights, 0.0, 1.0)
+        u_c = as_batch(cluster_actions)
+        owner = constant_like(self, "owner", self.owner, u_c)
+        return clip(u_c[..., owner] * constant_like(self, "weights", self.weights, u_c), 0.0, 1.0)
 
     def decode(self, actions: np.ndarray) -> np.ndarray:
         return self.f_c(self.to_excitation(actions))

@@ -616,39 +616,48 @@ class SB3WarpVecEnv(_sb3_vec_env_base()):
     Worlds that end are reset inside ``step_wait``; their last observation is in
     ``infos[i]["terminal_observation"]`` and ``infos[i]["TimeLimit.truncated"]`` marks time-outs, as SB3
     expects. Wrap in ``VecMonitor`` for episode statistics.
+
+    ``tensors=True``: observations (and terminal observations) stay torch tensors on the env's device and
+    actions may be tensors, decoded there (``tensor_observations``; SB3's SAC with
+    :mod:`mshuman.training.device` keeps them on the device); rewards and episode ends are NumPy either way.
     """
 
-    def __init__(self, env: WarpWalkVecEnv, representation=None):
+    def __init__(self, env: WarpWalkVecEnv, representation=None, tensors: bool = False):
         self.env = env
         self.representation = representation
+        self.tensor_observations = bool(tensors)
         self._decode: Callable[[np.ndarray], np.ndarray] | None = getattr(representation, "decode", None)
         action_space = representation.action_space if representation is not None else env.action_space
         super().__init__(env.n_envs, env.observation_space, action_space)
         self._actions = None
+
+    def _out(self, x: torch.Tensor):
+        return x if self.tensor_observations else x.cpu().numpy()
 
     def reset(self):
         seed = self._seeds[0] if getattr(self, "_seeds", None) and self._seeds[0] is not None else None
         obs = self.env.reset(seed=seed)
         if hasattr(self, "_reset_seeds"):
             self._reset_seeds()
-        return obs.cpu().numpy()
+        return self._out(obs)
 
-    def step_async(self, actions: np.ndarray) -> None:
+    def step_async(self, actions) -> None:
         self._actions = actions
 
     def step_wait(self):
-        a = np.asarray(self._actions)
+        a = self._actions if torch.is_tensor(self._actions) else np.asarray(self._actions)
         u = self._decode(a) if self._decode is not None else a
-        obs, reward, terminated, truncated, info = self.env.step(torch.as_tensor(u, dtype=torch.float32))
+        obs, reward, terminated, truncated, info = self.env.step(torch.as_tensor(u, dtype=torch.float32,
+                                                                                 device=self.env.device))
         done = (terminated | truncated).cpu().numpy()
         infos: list[dict] = [{} for _ in range(self.num_envs)]  # SB3's API: one dict per env
         ended = np.flatnonzero(done)
         if len(ended):
-            final = info["final_observation"][torch.as_tensor(ended, device=self.env.device)].cpu().numpy()
+            final = self._out(info["final_observation"][torch.as_tensor(ended, device=self.env.device)])
             trunc = truncated.cpu().numpy()
             for k, i in enumerate(ended):  # only the worlds that ended this step
                 infos[i] = {"terminal_observation": final[k], "TimeLimit.truncated": bool(trunc[i])}
-        return obs.cpu().numpy(), reward.cpu().numpy(), done, infos
+        return self._out(obs), reward.cpu().numpy(), done, infos
 
     def close(self) -> None:
         self.env.close()

@@ -23,6 +23,7 @@ from pathlib import Path
 from stable_baselines3 import SAC
 
 from mshuman.errors import MshumanError
+from mshuman.training.device import DeviceReplayBuffer, DeviceRollouts, tensor_observations
 
 
 class Timed:
@@ -84,8 +85,9 @@ class Timed:
         return self.num_timesteps > self.learning_starts and self.gradient_steps != 0
 
 
-class TimedSAC(Timed, SAC):
-    """stable-baselines3's ``SAC`` with :class:`Timed`."""
+class TimedSAC(Timed, DeviceRollouts, SAC):
+    """stable-baselines3's ``SAC`` with :class:`Timed`, acting on tensor observations where they are
+    (:class:`~mshuman.training.device.DeviceRollouts`, the warp backend's device transitions)."""
 
 
 def _mlp_params(n_in: int, hidden: list[int], n_out: int) -> int:
@@ -99,10 +101,12 @@ def _build_sac(config, vec, budget: int, seed: int) -> TimedSAC:
 
     s = config.sac
     train_freq, gradient_steps = config.update_schedule()
+    device_buffer = tensor_observations(vec)  # the warp backend's transitions: a replay buffer on SAC's device
     return TimedSAC(
         "MlpPolicy", vec, learning_rate=learning_rate(s), buffer_size=int(min(s.buffer_size, budget + config.n_envs)),
         learning_starts=s.learning_starts, batch_size=s.batch_size, tau=s.tau, gamma=s.gamma,
         train_freq=(train_freq, "step"), gradient_steps=gradient_steps, ent_coef=s.ent_coef,
+        replay_buffer_class=DeviceReplayBuffer if device_buffer else None,
         policy_kwargs={"net_arch": {"pi": list(s.net_arch_pi), "qf": list(s.net_arch_qf)}},
         seed=seed, device=config.device, verbose=0)
 

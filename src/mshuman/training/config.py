@@ -129,6 +129,8 @@ class TrainConfig:
     # n_workers processes, mshuman.training.workers) | warp (n_envs worlds, MuJoCo Warp)
     n_workers: int = 0  # worker processes of vec_env = workers (0: one per CPU core, at most n_envs); speed only
     warp_device: str = "cuda"  # Warp device of vec_env = warp: cuda | cuda:N | cpu (Warp's CPU device, slow)
+    device_transitions: bool = True  # vec_env = warp: observations, normalisation and replay buffer stay torch tensors
+    # on SAC's device (mshuman.training.device); False: SB3's NumPy VecEnv API and buffer (a host round trip per step)
     device: str = "auto"  # torch device of SAC: auto | cpu | cuda
     torch_threads: int = 0  # torch CPU threads (0: torch's default; 1 avoids thread thrashing on busy CPUs)
     update_threads: int | None = None  # torch threads during SAC updates, when the env workers wait (None: torch_threads;

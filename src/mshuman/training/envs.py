@@ -186,7 +186,8 @@ class RunEnvs:
 
             batched = self.warp_env()
             rep = load_representation(batched.template, str(rep_dir))
-            self._vec = VecMonitor(SB3WarpVecEnv(batched, rep), filename=str(monitor_dir / f"warp.session{session}"))
+            self._vec = VecMonitor(SB3WarpVecEnv(batched, rep, tensors=cfg.device_transitions),
+                                   filename=str(monitor_dir / f"warp.session{session}"))
         elif cfg.vec_env == "workers":
             from mshuman.training.workers import WorkerVecEnv
 

@@ -1,4 +1,4 @@
-"""Replay-buffer checkpoints that write only what is new.
+"""Replay-buffer checkpoints that write only what is new (SB3's NumPy ``ReplayBuffer`` and the device one).
 
 SB3's ``save_replay_buffer`` pickles the whole buffer at every checkpoint: with the paper's 1M transitions of
 3140-float observations that is 25 GB per checkpoint (computed: 1M x 3140 x 4 B x 2, observations and next), and in a 200k-step run of MS-Human-700 checkpoints took
@@ -72,7 +72,8 @@ class ReplayStore:
         else:
             positions = (saved + np.arange(new)) % size
         seq = (files[-1]["seq"] + 1) if files else 0
-        arrays = {name: getattr(buffer, name)[positions] for name in FIELDS if getattr(buffer, name, None) is not None}
+        arrays = {name: _host(getattr(buffer, name)[positions]) for name in FIELDS
+                  if getattr(buffer, name, None) is not None}
         save_npz_atomic(self.dir / f"chunk_{seq:06d}.npz", compressed=False, positions=positions, **arrays)
         files.append({"seq": seq, "rows": int(len(positions)), "total_rows": int(total_rows), "snapshot": snapshot,
                       "pos": int(buffer.pos), "full": bool(buffer.full)})
@@ -98,9 +99,25 @@ class ReplayStore:
                     pos = data["positions"]
                     for name in FIELDS:
                         if name in data.files and getattr(buffer, name, None) is not None:
-                            getattr(buffer, name)[pos] = data[name]
+                            _put(getattr(buffer, name), pos, data[name])
             except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
                 raise MshumanError(f"cannot read the replay-buffer file {path}: {exc}; the checkpoint is damaged — "
                                    "retrain the stage") from exc
         buffer.pos, buffer.full = files[-1]["pos"], files[-1]["full"]
         return files[-1]["total_rows"]
+
+
+def _host(rows):
+    """Rows of a buffer field as a NumPy array (a device buffer's are torch tensors)."""
+    return rows.cpu().numpy() if hasattr(rows, "cpu") else rows
+
+
+def _put(field, positions: np.ndarray, values: np.ndarray) -> None:
+    """``field[positions] = values`` for a NumPy array or a torch tensor (:class:`~mshuman.training.device.
+    DeviceReplayBuffer`)."""
+    if hasattr(field, "cpu"):
+        import torch
+
+        field[torch.as_tensor(positions, device=field.device)] = torch.as_tensor(values, device=field.device).to(field.dtype)
+    else:
+        field[positions] = values

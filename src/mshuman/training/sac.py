@@ -40,15 +40,21 @@ def wrap_normalizer(vec, config, saved_dir: Path | None = None):
         return vec
     from stable_baselines3.common.vec_env import VecNormalize
 
+    from mshuman.training.device import DeviceVecNormalize, tensor_observations
+
+    cls = DeviceVecNormalize if tensor_observations(vec) else VecNormalize  # tensors: the same formulas on the device
     if saved_dir is not None and (saved_dir / NORMALIZER_FILE).is_file():
         path = saved_dir / NORMALIZER_FILE
         try:
-            return VecNormalize.load(str(path), vec)
+            norm = VecNormalize.load(str(path), vec)
         except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ValueError) as exc:
             raise MshumanError(f"cannot read the observation normalisation {path}: {exc}; the file is damaged — "
                                "restore it from a copy or retrain the stage") from exc
-    return VecNormalize(vec, norm_obs=True, norm_reward=False, clip_obs=float(config.normalize_clip),
-                        gamma=float(config.sac.gamma))
+        if type(norm) is not cls:  # the statistics are the same fields either way
+            norm.__class__ = cls
+        return norm
+    return cls(vec, norm_obs=True, norm_reward=False, clip_obs=float(config.normalize_clip),
+               gamma=float(config.sac.gamma))
 
 
 def save_normalizer(vec, directory: Path) -> None:
