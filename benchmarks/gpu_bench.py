@@ -7,7 +7,9 @@ It prints the card's name, runs :func:`mshuman.envs.batched.agreement` (1 s roll
 times the batched physics and the whole batched env step at each size against one CPU core's ``mj_step``
 rate, then trains: ``mshuman train --backend warp`` (TSHT's first stage, the ``quick`` recipe, one update per
 64 env steps) at the size with the best env rate for ``--train-s`` seconds (``--time-limit``), and reports
-its training env steps/s and learning curve beside the passive and random baselines. Everything goes as JSON
+its training env steps/s and learning curve beside the passive and random baselines; then the same training
+for ``--host-s`` seconds with the transitions through host memory (``device_transitions = false``: SB3's NumPy
+VecEnv API and replay buffer), for the ratio the device path buys (``device_over_host``). Everything goes as JSON
 to the path given (rewritten after every stage, so a run cut short still leaves what it measured; the
 training's run directory is kept beside it). Stages that would start after ``--budget-s`` seconds are
 skipped and listed under ``skipped``. On an H100 the whole run is sized to stay under 8 minutes including
@@ -56,13 +58,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=1.0, help="agreement rollout length, s")
     ap.add_argument("--control-steps", type=int, default=10, help="timed control steps per size (x frame skip)")
     ap.add_argument("--budget-s", type=float, default=420.0, help="start no new stage after this many seconds")
-    ap.add_argument("--train-s", type=float, default=240.0, help="training stage's wall time, s (0 skips it)")
+    ap.add_argument("--limit-s", type=float, default=470.0, help="the host-transitions training runs only if it "
+                    "ends before this many seconds")
+    ap.add_argument("--train-s", type=float, default=210.0, help="training stage's wall time, s (0 skips it)")
     ap.add_argument("--train-worlds", type=int, default=None, help="worlds of the training (default: the timed "
                     "size with the best env rate)")
     ap.add_argument("--eval-every", type=int, default=250_000, help="env steps between the training's evaluations")
     ap.add_argument("--buffer", type=int, default=300_000, help="replay buffer, transitions (host memory: "
                     "~25 kB each on MS-Human-700)")
     ap.add_argument("--env-steps-per-update", type=int, default=64, help="UTD: one gradient step per this many")
+    ap.add_argument("--host-s", type=float, default=45.0, help="then the same training fed through SB3's NumPy "
+                    "VecEnv API and host replay buffer (device_transitions = false) for this long, s (0 skips it)")
     args = ap.parse_args(argv)
 
     start = time.perf_counter()
@@ -143,36 +149,46 @@ def main(argv: list[str] | None = None) -> int:
         if time.perf_counter() - start > args.budget_s:
             report["skipped"].append("training (budget)")
         else:
-            report["training"] = train_stage(args, report, dev)
+            report["training"] = train_stage(args, report, dev, args.train_s, device_transitions=True)
             save("training")
+    if args.host_s > 0:  # the same learner and worlds with a host round trip per step: what the device path saves
+        if time.perf_counter() - start + args.host_s > args.limit_s:
+            report["skipped"].append("training with host transitions (budget)")
+        else:
+            report["training_host"] = train_stage(args, report, dev, args.host_s, device_transitions=False)
+            dev_rate, host_rate = (report.get(k, {}).get("training_env_steps_per_s") for k in ("training", "training_host"))
+            report["device_over_host"] = dev_rate / host_rate if dev_rate and host_rate else None
+            save("training_host")
     save("done")
     return 0
 
 
-def train_stage(args, report: dict, dev) -> dict:
-    """TSHT's first stage on the backend for ``args.train_s`` seconds: ``mshuman.training.train`` with
-    ``vec_env = warp`` and a time limit, the run kept beside the JSON."""
+def train_stage(args, report: dict, dev, seconds: float, device_transitions: bool) -> dict:
+    """TSHT's first stage on the backend for ``seconds``: ``mshuman.training.train`` with ``vec_env = warp``,
+    ``device_transitions`` and a time limit, the run kept beside the JSON."""
     from mshuman.training import apply_overrides, preset, train
 
     sizes = [r for r in report.get("rates", []) if r.get("env_steps_per_s")]
     worlds = args.train_worlds or (max(sizes, key=lambda r: r["env_steps_per_s"])["n_envs"] if sizes else 2)
-    run = args.out.with_name(args.out.stem + "-train")
+    run = args.out.with_name(args.out.stem + ("-train" if device_transitions else "-train-host"))
     if run.exists() and any(run.iterdir()):
         raise SystemExit(f"{run} exists and is not empty: move it away or give another JSON path")
     overrides = {"model": args.model, "vec_env": "warp", "warp_device": args.device, "n_envs": worlds,
                  "device": "cuda" if dev.is_cuda else "cpu", "collect_steps": 50_000_000,
                  "sac.env_steps_per_update": args.env_steps_per_update, "sac.buffer_size": args.buffer,
                  "sac.learning_starts": max(1000, worlds), "eval.freq": args.eval_every, "eval.episodes": 5,
-                 "checkpoint_freq": 10**12}
+                 "checkpoint_freq": 10**12, "device_transitions": device_transitions}
     config = apply_overrides(preset("quick", "walk", "tsht"), overrides)
-    print(f"training: {worlds} worlds, {args.train_s:.0f} s, one update per {args.env_steps_per_update} env steps "
-          f"-> {run}", flush=True)
-    metrics = train(config, run, progress=False, time_limit_s=args.train_s)
+    where = "on the device" if device_transitions else "through host memory"
+    print(f"training: {worlds} worlds, {seconds:.0f} s, one update per {args.env_steps_per_update} env steps, "
+          f"transitions {where} -> {run}", flush=True)
+    metrics = train(config, run, progress=False, time_limit_s=seconds)
     split = metrics["time_split_s"]
     learn_s = split["simulation_s"] + split["updates_s"]
     evals = json.loads((run / "eval.json").read_text())
     out = {
-        "run": str(run), "worlds": worlds, "time_limit_s": args.train_s, "stopped": metrics["stopped"],
+        "run": str(run), "worlds": worlds, "time_limit_s": seconds, "stopped": metrics["stopped"],
+        "device_transitions": device_transitions,
         "env_steps": metrics["env_steps"], "wall_time_s": metrics["wall_time_s"],
         "training_env_steps_per_s": metrics["env_steps"] / learn_s if learn_s > 0 else None,
         "env_steps_per_s_wall": metrics["env_steps"] / metrics["wall_time_s"] if metrics["wall_time_s"] else None,

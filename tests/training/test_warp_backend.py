@@ -134,18 +134,27 @@ def test_warp_train_tsht_resumes_after_sigkill(tmp_path):
     import pickle
 
     with open(run / "collect" / "vecnormalize.pkl", "rb") as f:
-        stats = pickle.load(f).obs_rms
+        normalizer = pickle.load(f)
+    stats = normalizer.obs_rms
+    # the transitions stayed torch tensors (device_transitions, the default): SB3's statistics, device buffer
+    from mshuman.training.algorithms import TimedSAC
+    from mshuman.training.device import DeviceReplayBuffer, DeviceVecNormalize
+
+    assert type(normalizer) is DeviceVecNormalize
+    assert isinstance(TimedSAC.load(run / "collect" / "model.zip", device="cpu").replay_buffer, DeviceReplayBuffer)
     # one count per world observation: 160 steps + the first reset's 2 worlds; the resumed session went on from
     # the saved world states (no new reset counted), as on the CPU path
     assert stats.count == pytest.approx(160 + 2 + 1e-4)
 
 
 @warp_only
-def test_warp_train_e2e_completes(tmp_path):
+@pytest.mark.parametrize("device_transitions", [True, False])
+def test_warp_train_e2e_completes(tmp_path, device_transitions):
+    """Both ways of feeding SAC: tensors on the device (default) and SB3's NumPy VecEnv API."""
     pytest.importorskip("mujoco_warp")
     run = tmp_path / "run"
-    done = subprocess.run(_train_args(run, "e2e", {}) + ["--json"], capture_output=True, timeout=1800, check=False,
-                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+    done = subprocess.run(_train_args(run, "e2e", {"device_transitions": device_transitions}) + ["--json"],
+                          capture_output=True, timeout=1800, check=False, env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert done.returncode == 0, done.stderr.decode()[-3000:]
     metrics = json.loads(done.stdout)
     assert metrics["complete"] and metrics["env_steps"] == 96 + 96
