@@ -12,6 +12,7 @@ import torch
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnvWrapper, VecNormalize
 
+from mshuman.errors import MshumanError
 from mshuman.training.algorithms import TimedSAC
 from mshuman.training.device import DeviceReplayBuffer, DeviceVecNormalize, tensor_observations
 from mshuman.training.replay import ReplayStore
@@ -132,3 +133,13 @@ def test_device_buffer_refuses_the_shared_observation_layout():
     space = gym.spaces.Box(-1, 1, (3,), np.float32)
     with pytest.raises(ValueError, match="optimize_memory_usage"):
         DeviceReplayBuffer(10, space, space, device="cpu", optimize_memory_usage=True, handle_timeout_termination=False)
+
+
+def test_a_buffer_the_device_cannot_hold_is_one_message(monkeypatch):
+    def no_memory(*args, **kwargs):
+        raise torch.OutOfMemoryError("CUDA out of memory")
+
+    monkeypatch.setattr(torch, "empty", no_memory)
+    space = gym.spaces.Box(-1, 1, (3140,), np.float32)
+    with pytest.raises(MshumanError, match=r"1000000 transitions needs 24\.2 GiB .*sac\.buffer_size"):
+        DeviceReplayBuffer(1_000_000, space, gym.spaces.Box(-1, 1, (222,), np.float32), device="cpu", n_envs=4)

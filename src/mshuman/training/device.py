@@ -34,6 +34,7 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
 from mshuman.actions.base import is_tensor
+from mshuman.errors import MshumanError
 
 
 def tensor_observations(vec) -> bool:
@@ -64,12 +65,20 @@ class DeviceReplayBuffer(ReplayBuffer):
         rows, dev = (self.buffer_size, self.n_envs), self.device
         obs_dtype = _torch_dtype(observation_space.dtype)
         act_dtype = _torch_dtype(self._maybe_cast_dtype(action_space.dtype))
-        self.observations = torch.empty((*rows, *self.obs_shape), dtype=obs_dtype, device=dev)
-        self.next_observations = torch.empty((*rows, *self.obs_shape), dtype=obs_dtype, device=dev)
-        self.actions = torch.empty((*rows, self.action_dim), dtype=act_dtype, device=dev)
-        self.rewards = torch.empty(rows, dtype=torch.float32, device=dev)
-        self.dones = torch.empty(rows, dtype=torch.float32, device=dev)
-        self.timeouts = torch.empty(rows, dtype=torch.float32, device=dev)
+        try:
+            self.observations = torch.empty((*rows, *self.obs_shape), dtype=obs_dtype, device=dev)
+            self.next_observations = torch.empty((*rows, *self.obs_shape), dtype=obs_dtype, device=dev)
+            self.actions = torch.empty((*rows, self.action_dim), dtype=act_dtype, device=dev)
+            self.rewards = torch.empty(rows, dtype=torch.float32, device=dev)
+            self.dones = torch.empty(rows, dtype=torch.float32, device=dev)
+            self.timeouts = torch.empty(rows, dtype=torch.float32, device=dev)
+        except torch.OutOfMemoryError as exc:
+            need = self.buffer_size * self.n_envs * (2 * int(np.prod(self.obs_shape)) * obs_dtype.itemsize
+                                                     + self.action_dim * act_dtype.itemsize + 12)
+            raise MshumanError(f"the replay buffer of {self.buffer_size * self.n_envs} transitions needs "
+                               f"{need / 2**30:.1f} GiB on {dev}, which does not have it free; give a smaller "
+                               "--set sac.buffer_size=N, or --set device_transitions=false to keep it in host "
+                               "memory") from exc
 
     def _put(self, name: str, value) -> None:
         target = getattr(self, name)
