@@ -114,6 +114,7 @@ def test_model_file_holds_numpy_observations_and_loads_for_evaluation(tmp_path):
     assert torch.is_tensor(dev._last_obs)  # put back after the save
     loaded = TimedSAC.load(tmp_path / "model.zip", device="cpu")
     assert isinstance(loaded._last_obs, np.ndarray) and isinstance(loaded.replay_buffer, DeviceReplayBuffer)
+    assert "observations" not in vars(loaded.replay_buffer)  # no storage for a model that only acts
     obs = np.zeros((1, 3), np.float32)
     np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], dev.predict(obs, deterministic=True)[0])
 
@@ -141,5 +142,6 @@ def test_a_buffer_the_device_cannot_hold_is_one_message(monkeypatch):
 
     monkeypatch.setattr(torch, "empty", no_memory)
     space = gym.spaces.Box(-1, 1, (3140,), np.float32)
+    buffer = DeviceReplayBuffer(1_000_000, space, gym.spaces.Box(-1, 1, (222,), np.float32), device="cpu", n_envs=4)
     with pytest.raises(MshumanError, match=r"1000000 transitions needs 24\.2 GiB .*sac\.buffer_size"):
-        DeviceReplayBuffer(1_000_000, space, gym.spaces.Box(-1, 1, (222,), np.float32), device="cpu", n_envs=4)
+        buffer.add(np.zeros((4, 3140)), np.zeros((4, 3140)), np.zeros((4, 222)), np.zeros(4), np.zeros(4), [{}] * 4)

@@ -50,9 +50,11 @@ class DeviceReplayBuffer(ReplayBuffer):
 
     ``add`` takes tensors (or arrays: a resumed model's first observation is NumPy); ``sample`` draws the
     row and env indices with ``np.random`` as SB3 does, gathers on the device, and returns the batch there.
-    Storage is allocated with ``torch.empty`` (rows are written before they can be drawn), so a model loaded
-    for evaluation only does not touch the buffer's memory.
+    The storage is allocated when first used (the first ``add``, or a checkpoint's rows loaded into it), so a
+    model loaded for evaluation or recording holds no buffer on its device.
     """
+
+    _FIELDS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
 
     def __init__(self, buffer_size, observation_space, action_space, device="auto", n_envs: int = 1,
                  optimize_memory_usage: bool = False, handle_timeout_termination: bool = True):
@@ -62,16 +64,23 @@ class DeviceReplayBuffer(ReplayBuffer):
         self.buffer_size = max(buffer_size // n_envs, 1)
         self.optimize_memory_usage = False
         self.handle_timeout_termination = handle_timeout_termination
+        self._dtypes = (_torch_dtype(observation_space.dtype), _torch_dtype(self._maybe_cast_dtype(action_space.dtype)))
+
+    def __getattr__(self, name: str):
+        if name in DeviceReplayBuffer._FIELDS and "_dtypes" in self.__dict__:
+            self._allocate()
+            return self.__dict__[name]
+        raise AttributeError(f"{type(self).__name__} has no attribute {name!r}")
+
+    def _allocate(self) -> None:
         rows, dev = (self.buffer_size, self.n_envs), self.device
-        obs_dtype = _torch_dtype(observation_space.dtype)
-        act_dtype = _torch_dtype(self._maybe_cast_dtype(action_space.dtype))
+        obs_dtype, act_dtype = self._dtypes
+        shapes = {"observations": ((*rows, *self.obs_shape), obs_dtype),
+                  "next_observations": ((*rows, *self.obs_shape), obs_dtype),
+                  "actions": ((*rows, self.action_dim), act_dtype), "rewards": (rows, torch.float32),
+                  "dones": (rows, torch.float32), "timeouts": (rows, torch.float32)}
         try:
-            self.observations = torch.empty((*rows, *self.obs_shape), dtype=obs_dtype, device=dev)
-            self.next_observations = torch.empty((*rows, *self.obs_shape), dtype=obs_dtype, device=dev)
-            self.actions = torch.empty((*rows, self.action_dim), dtype=act_dtype, device=dev)
-            self.rewards = torch.empty(rows, dtype=torch.float32, device=dev)
-            self.dones = torch.empty(rows, dtype=torch.float32, device=dev)
-            self.timeouts = torch.empty(rows, dtype=torch.float32, device=dev)
+            arrays = {name: torch.empty(shape, dtype=dtype, device=dev) for name, (shape, dtype) in shapes.items()}
         except torch.OutOfMemoryError as exc:
             need = self.buffer_size * self.n_envs * (2 * int(np.prod(self.obs_shape)) * obs_dtype.itemsize
                                                      + self.action_dim * act_dtype.itemsize + 12)
@@ -79,6 +88,7 @@ class DeviceReplayBuffer(ReplayBuffer):
                                f"{need / 2**30:.1f} GiB on {dev}, which does not have it free; give a smaller "
                                "--set sac.buffer_size=N, or --set device_transitions=false to keep it in host "
                                "memory") from exc
+        self.__dict__.update(arrays)  # rows are written before they can be drawn: no need to zero them
 
     def _put(self, name: str, value) -> None:
         target = getattr(self, name)
