@@ -39,10 +39,7 @@ from mshuman.errors import MshumanError
 
 def tensor_observations(vec) -> bool:
     """Whether the VecEnv ``vec`` (or one it wraps) returns observations as torch tensors."""
-    try:
-        return bool(getattr(vec, "tensor_observations", False))
-    except AttributeError:
-        return False
+    return bool(getattr(vec, "tensor_observations", False))  # SB3's wrappers forward the look-up inward
 
 
 class DeviceReplayBuffer(ReplayBuffer):
@@ -225,8 +222,11 @@ class DeviceRollouts:
             return super()._sample_action(learning_starts, action_noise, n_envs)
         if action_noise is not None:
             raise ValueError("action noise is not supported with tensor observations (SAC samples its own)")
-        low = torch.as_tensor(self.action_space.low, device=self.device)
-        high = torch.as_tensor(self.action_space.high, device=self.device)
+        box = self.__dict__.get("_action_box")
+        if box is None or box[0].device != self.device:  # the action box on the device, made once
+            box = tuple(torch.as_tensor(b, device=self.device) for b in (self.action_space.low, self.action_space.high))
+            self.__dict__["_action_box"] = box
+        low, high = box
         if self.num_timesteps < learning_starts and not (self.use_sde and self.use_sde_at_warmup):
             unscaled = torch.as_tensor(np.array([self.action_space.sample() for _ in range(n_envs)]),
                                        device=self.device)  # SB3's warm-up draws, from the space's generator
@@ -237,6 +237,9 @@ class DeviceRollouts:
             unscaled = low + 0.5 * (actions + 1.0) * (high - low)  # BasePolicy.predict's unscale_action
         scaled = 2.0 * ((unscaled - low) / (high - low)) - 1.0  # OffPolicyAlgorithm: scale_action, unscale_action
         return low + 0.5 * (scaled + 1.0) * (high - low), scaled
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_action_box"]
 
     def save(self, *args, **kwargs) -> None:
         held = {name: getattr(self, name, None) for name in ("_last_obs", "_last_original_obs")}
