@@ -9,7 +9,7 @@ from mshuman.cli import main
 
 KEYS = {"model", "frame_skip", "raw_steps_per_s", "env_steps_per_s", "env_to_raw_ratio", "breakdown",
         "vector_scaling", "sac_env_steps_per_s", "memory_mb_per_env", "sac_update_cost", "sac_training",
-        "physics_settings", "machine", "recipe_training"}
+        "physics_settings", "machine", "recipe_training", "recipe_training_overlapped"}
 
 
 @pytest.mark.slow
@@ -46,6 +46,9 @@ def test_bench_json_reports_all_figures(capsys, ms_human_dir, monkeypatch):
     assert rt["sampling_efficiency"] == pytest.approx(rt["training_env_steps_per_s"] / rt["serial_bound_env_steps_per_s"])
     assert rt["training_to_run_physics_ratio"] == pytest.approx(
         rt["training_env_steps_per_s"] / rt["run_physics_env_steps_per_s"])
+    assert rt["overlap_updates"] is False and r["recipe_training_overlapped"]["overlap_updates"] is True
+    assert r["recipe_training_overlapped"]["env_steps"] == rt["env_steps"]
+    assert r["recipe_training_overlapped"]["update_s_per_env_step"] > 0
     settings = {s["setting"]: s for s in r["physics_settings"]}
     assert settings["released (Euler, 100 it.)"]["accuracy_loss_deg"] == 0.0
     assert settings["released (Euler, 100 it.)"]["stable"]  # the released model stays stable from the start state

@@ -24,7 +24,9 @@ WORKERS = {"vec_env": "workers", "n_envs": 4, "n_workers": 2, "sac.env_steps_per
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("method, envs", [("e2e", {}), ("tsht", {}), ("e2e", WORKERS)], ids=["e2e", "tsht", "e2e-workers"])
+@pytest.mark.parametrize("method, envs", [("e2e", {}), ("tsht", {}), ("e2e", WORKERS),
+                                          ("e2e", {**WORKERS, "overlap_updates": True})],
+                         ids=["e2e", "tsht", "e2e-workers", "e2e-overlapped-updates"])
 def test_resume_after_a_kill_gives_the_uninterrupted_evaluations(tmp_path, monkeypatch, method, envs):
     cfg = tiny_config("walk", method, checkpoint_freq=48, **{"eval.freq": 48}, **envs)
     whole = train(cfg, tmp_path / "whole", progress=False)

@@ -78,8 +78,11 @@ def run_benchmarks(model: str | None = None, frame_skip: int = 10, seconds: floa
         report["sac_env_steps_per_s"] = runs[0]["sac_env_steps_per_s"]
         progress("bench: training with the recipe (8 envs per worker process, one update per 64 env steps)")
         n = max(2, min(workers or (os.cpu_count() or 2), 8))
-        report["recipe_training"] = recipe_training_rate(loaded.source.name, n_envs=8 * n, n_workers=n,
-                                                         env_steps_per_update=64, steps=max(2000, sac_steps * 10))
+        recipe = dict(n_envs=8 * n, n_workers=n, env_steps_per_update=64, steps=max(2000, sac_steps * 10),
+                      single_steps=min(2000, max(400, 20 * sac_steps)))
+        report["recipe_training"] = recipe_training_rate(loaded.source.name, **recipe)
+        progress("bench: the same, each update overlapping the next vector step (overlap_updates)")
+        report["recipe_training_overlapped"] = recipe_training_rate(loaded.source.name, overlap_updates=True, **recipe)
     if settings:
         progress("bench: physics settings")
         report["physics_settings"] = physics_settings_study(loaded, control_dt=frame_skip * loaded.model.opt.timestep)

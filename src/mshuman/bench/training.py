@@ -93,7 +93,8 @@ def sac_training_rate(model_name: str | None, frame_skip: int = 10, net_arch=(51
 
 
 def recipe_training_rate(model_name: str | None, n_envs: int = 16, n_workers: int = 2, env_steps_per_update: int = 64,
-                         steps: int = 4000, method: str = "e2e", vec_env: str = "workers") -> dict:
+                         steps: int = 4000, method: str = "e2e", vec_env: str = "workers", overlap_updates: bool = False,
+                         update_threads: int | None = 0, single_steps: int = 2000) -> dict:
     """Env steps/s of a real ``mshuman train`` stage (the ``quick`` preset's recipe: ``n_envs`` envs on
     ``n_workers`` worker processes, VecNormalize, one gradient step per ``env_steps_per_update`` env steps),
     beside one env's own rate in the same call: ``training_to_envs_ratio`` = training rate / (``n_workers`` ×
@@ -108,6 +109,11 @@ def recipe_training_rate(model_name: str | None, n_envs: int = 16, n_workers: in
     random excitations, the run's on its policy's states; ``run_physics_env_steps_per_s`` = ``n_workers`` ×
     env steps / the run's own summed env step time (``time_split_s["simulation_s"]``, resets excluded) is the
     physics bound on the very transitions of the run, and ``training_to_run_physics_ratio`` the rate against it.
+
+    ``overlap_updates``: each update runs while the workers compute the next vector step (the config field), so
+    the serial bound no longer applies; the physics bound does. ``update_threads``: torch threads of the
+    updates (the config field; 0, the preset's, one per core). ``single_steps``: env steps of the single env's
+    measurement.
     """
     import tempfile
 
@@ -121,8 +127,10 @@ def recipe_training_rate(model_name: str | None, n_envs: int = 16, n_workers: in
         **({"n_workers": n_workers} if vec_env == "workers" else {}),
         "sac.env_steps_per_update": env_steps_per_update, "sac.learning_starts": min(1000, steps // 4),
         "eval.freq": 10 ** 9, "eval.episodes": 1, "checkpoint_freq": 10 ** 9, "record.steps": 200,
+        "overlap_updates": bool(overlap_updates), "update_threads": update_threads,
         **({"model": model_name} if model_name else {})})
-    single = compare_step_rates("mshuman/Walk-v0", steps=400, model=model_name, **cfg.env_kwargs)["env_steps_per_s"]
+    single = compare_step_rates("mshuman/Walk-v0", steps=int(single_steps), model=model_name,
+                                **cfg.env_kwargs)["env_steps_per_s"]
     with tempfile.TemporaryDirectory(prefix="mshuman-bench-") as d:
         metrics = train(cfg, f"{d}/run", progress=False)
     stage = next(iter(metrics["stages"].values()))
@@ -132,7 +140,8 @@ def recipe_training_rate(model_name: str | None, n_envs: int = 16, n_workers: in
     simulation_s = metrics["time_split_s"]["simulation_s"]
     physics = n_workers * metrics["env_steps"] / simulation_s if simulation_s > 0 else None
     return {"method": method, "vec_env": vec_env, "n_envs": n_envs, "n_workers": n_workers,
-            "env_steps_per_update": env_steps_per_update, "env_steps": stage["env_steps"],
+            "env_steps_per_update": env_steps_per_update, "overlap_updates": bool(overlap_updates),
+            "update_threads": cfg.update_thread_count(), "env_steps": stage["env_steps"],
             "training_env_steps_per_s": rate, "single_env_steps_per_s": single,
             "update_s_per_env_step": update_per_step, "serial_bound_env_steps_per_s": bound,
             "sampling_efficiency": rate / bound, "training_to_envs_ratio": rate / (n_workers * single),

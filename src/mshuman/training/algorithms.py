@@ -28,18 +28,68 @@ from mshuman.training.device import DeviceReplayBuffer, DeviceRollouts, tensor_o
 
 class Timed:
     """Mixed into an SB3 algorithm: ``update_time_s`` and ``rollout_time_s`` (s) accumulate the time of its
-    gradient updates (``train``) and rollouts, ``after_update`` (when set) runs right after each update, and
-    the updates run on ``update_threads`` torch threads when that is set (SB3 samples and updates in turn,
-    so while it updates, the env workers wait and their cores are free)."""
+    gradient updates (``train``) and rollouts (without the updates run inside them), ``after_update`` (when
+    set) runs right after each update, and the updates run on ``update_threads`` torch threads when that is
+    set (SB3 samples and updates in turn, so while it updates, the env workers wait and their cores are free).
+
+    Overlapped updates (:meth:`overlap_with`): SB3 samples and updates in turn, so the env workers wait while the
+    main process updates. With an env that takes a ``while_stepping`` hook (:class:`~mshuman.training.workers.
+    WorkerVecEnv`), the update due after vector step t runs instead while the workers compute step t + 1: the
+    action of step t + 1 then comes from the policy before that update (one update behind; SAC is off-policy),
+    and every update still sees every transition up to its own step. An update a checkpoint waits for
+    (:meth:`request_serial_update`) runs at once, as in SB3's order, so a checkpoint holds no pending update and
+    a resume is exact; so does the last one, when ``learn`` returns.
+    """
 
     def __init__(self, *args, **kwargs):
         self.update_time_s = 0.0
         self.rollout_time_s = 0.0
         self.after_update: Callable[[], None] | None = None
         self.update_threads: int | None = None
+        self._overlapped_env = None  # the env whose steps the updates overlap (overlap_with)
+        self._deferred: tuple | None = None  # (args, kwargs) of the update due, run during the next step
+        self._serial_next = False
+        self._in_rollout_update_s = 0.0
         super().__init__(*args, **kwargs)
 
+    # ---- updates ----------------------------------------------------------------------------------------
+    def overlap_with(self, env) -> None:
+        """Run each update during the next vector step of ``env`` (the class docstring); None: in turn again.
+        ``env``, inside SB3's VecEnv wrappers, must have a ``while_stepping`` hook."""
+        if self._overlapped_env is not None:
+            self._overlapped_env.while_stepping = None
+            self._overlapped_env = None
+        if env is None:
+            return
+        env = env.unwrapped  # SB3's wrappers forward attributes: the hook is set on the innermost env
+        if not hasattr(env, "while_stepping"):
+            raise MshumanError(f"{type(env).__name__} cannot overlap SAC's updates with its steps; set "
+                               "vec_env = workers, or overlap_updates = false")
+        env.while_stepping = self.run_deferred_update
+        self._overlapped_env = env
+
+    def request_serial_update(self) -> None:
+        """Make the next update run at once (a checkpoint after it must hold it)."""
+        self._serial_next = True
+
+    def run_deferred_update(self) -> None:
+        """Run the update that waits for the next step, if one does."""
+        if self._deferred is not None:
+            args, kwargs = self._deferred
+            self._deferred = None
+            self._in_rollout_update_s += self._update(*args, **kwargs)
+
     def train(self, *args, **kwargs) -> None:
+        if self._overlapped_env is not None and not self._serial_next:
+            self.run_deferred_update()  # never two waiting
+            self._deferred = (args, kwargs)
+            return
+        self._serial_next = False
+        self.run_deferred_update()
+        self._update(*args, **kwargs)
+
+    def _update(self, *args, **kwargs) -> float:
+        """SB3's ``train`` on ``update_threads`` threads, timed, then ``after_update``; its time (s)."""
         t = time.perf_counter()
         if self.update_threads:
             import torch
@@ -52,18 +102,26 @@ class Timed:
                 torch.set_num_threads(threads)
         else:
             super().train(*args, **kwargs)
-        self.update_time_s += time.perf_counter() - t
+        dt = time.perf_counter() - t
+        self.update_time_s += dt
         if self.after_update is not None:
             self.after_update()
+        return dt
 
     def collect_rollouts(self, *args, **kwargs):
-        t = time.perf_counter()
+        t, inside = time.perf_counter(), self._in_rollout_update_s
         out = super().collect_rollouts(*args, **kwargs)
-        self.rollout_time_s += time.perf_counter() - t
+        self.rollout_time_s += time.perf_counter() - t - (self._in_rollout_update_s - inside)
+        return out
+
+    def learn(self, *args, **kwargs):
+        out = super().learn(*args, **kwargs)
+        self.run_deferred_update()  # the last rollout's update: the model SB3 returns has it
         return out
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "after_update", "update_time_s", "rollout_time_s", "update_threads"]
+        return [*super()._excluded_save_params(), "after_update", "update_time_s", "rollout_time_s", "update_threads",
+                "_overlapped_env", "_deferred", "_serial_next", "_in_rollout_update_s"]
 
     # ---- SB3's own counters (its private fields, read here only) -----------------------------------------
     @property

@@ -135,6 +135,8 @@ class TrainConfig:
     torch_threads: int = 0  # torch CPU threads (0: torch's default; 1 avoids thread thrashing on busy CPUs)
     update_threads: int | None = None  # torch threads during SAC updates, when the env workers wait (None: torch_threads;
     # 0: one per CPU core)
+    overlap_updates: bool = False  # vec_env = workers: each SAC update runs while the workers compute the next vector
+    # step (the actions one update behind; mshuman.training.algorithms.Timed); False: SB3's sample-then-update turns
     action_mapping: str = "affine"  # per-muscle/cluster action -> excitation: affine (a+1)/2 | sigmoid 5(a-0.5)
     normalize_obs: bool = False  # running mean/std observation normalisation (SB3 VecNormalize), per stage
     normalize_clip: float = 10.0  # VecNormalize's clip of the normalised observation
@@ -263,6 +265,11 @@ class TrainConfig:
         if self.n_workers and self.vec_env != "workers":
             raise MshumanError(f"n_workers applies to vec_env = workers, this run's vec_env is {self.vec_env!r}; give "
                                "--set vec_env=workers or drop n_workers")
+        if not isinstance(self.overlap_updates, bool):
+            raise MshumanError(f"overlap_updates must be true or false, got {self.overlap_updates!r}")
+        if self.overlap_updates and self.vec_env != "workers":
+            raise MshumanError(f"overlap_updates needs env worker processes that step while SAC updates: give "
+                               f"--set vec_env=workers, or drop overlap_updates (this run's vec_env is {self.vec_env!r})")
         if self.n_workers > self.n_envs:
             raise MshumanError(f"n_workers = {self.n_workers} is more than n_envs = {self.n_envs}: each worker needs an "
                                f"env; give --set n_workers={self.n_envs} or fewer (0: one per core)")

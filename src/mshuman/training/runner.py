@@ -415,6 +415,7 @@ class _Trainer:
                      f"{model.observation_space.shape[0]} observations) for {budget} env steps on {self.envs.describe()}")
         model.set_logger(configure(str(sdir / "tb"), ["tensorboard"]))
         model.update_threads = cfg.update_thread_count()
+        model.overlap_with(vec if cfg.overlap_updates else None)
         start_step = int(model.num_timesteps)
         self.rate_from = (offset + start_step, time.perf_counter())
         self.restart_bar(offset + start_step)

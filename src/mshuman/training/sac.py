@@ -165,6 +165,7 @@ class _SaveAfterUpdate(BaseCallback):
             return
         if self.model.will_update():
             self._pending = True
+            self.model.request_serial_update()  # overlapped updates: this one at once, before the save
         else:
             self._fire()
 

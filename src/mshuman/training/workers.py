@@ -18,6 +18,10 @@ worker first polls its pipe for ``spin_s`` (2 ms), which covers the main process
 steps, and only then blocks, so an SAC update (tens of ms) costs the cores 2 ms of polling each. With 8 envs
 on each of 2 workers, this took the legs model from 866 to 1261 env steps/s (random actions, one run).
 
+While the workers step, the main process can work too: ``while_stepping`` (a callable, None by default)
+runs in ``step_wait`` before the results are read. SAC's updates use it (``overlap_updates``,
+:class:`mshuman.training.algorithms.Timed`).
+
 Env ``i`` steps the same states whichever worker holds it, so ``n_workers`` changes speed only, never
 the transitions (tests/training/test_workers.py steps it beside SB3's ``DummyVecEnv`` and compares).
 """
@@ -135,6 +139,7 @@ class WorkerVecEnv(VecEnv):
             self.processes.append(process)
         self.waiting = False
         self.closed = False
+        self.while_stepping: Callable[[], None] | None = None  # run in step_wait before the results are read
         self.remotes[0].send(("get_spaces", None))
         observation_space, action_space = self.remotes[0].recv()
         super().__init__(n_envs, observation_space, action_space)
@@ -149,6 +154,8 @@ class WorkerVecEnv(VecEnv):
         self.waiting = True
 
     def step_wait(self):
+        if self.while_stepping is not None:  # the workers are stepping: the main process's work meanwhile
+            self.while_stepping()
         results = [remote.recv() for remote in self.remotes]
         self.waiting = False
         obs, rewards, dones, infos, reset_infos = zip(*results)

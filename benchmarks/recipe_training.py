@@ -1,0 +1,64 @@
+"""Training env steps/s of real `mshuman train` stages (e2e, the `quick` recipe, one update per 64 env steps) on
+several worker and update settings, in one run: SB3's sample-then-update turns against overlapped updates.
+
+    python benchmarks/recipe_training.py benchmarks/results/recipe-training-overlap-2core.json
+
+Each row is `mshuman.bench.training.recipe_training_rate` (its docstring says what every key means); rows of
+one model alternate serial and overlapped so machine load hits both alike. Run it on idle cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+from pathlib import Path
+
+ROWS = [  # (model, n_envs, n_workers, overlap_updates, update_threads)
+    ("ms-human-700-locomotion", 64, 2, False, 0),
+    ("ms-human-700-locomotion", 64, 2, True, 0),
+    ("ms-human-700-locomotion", 64, 2, True, 1),
+    ("ms-human-700-locomotion", 64, 1, False, 0),
+    ("ms-human-700-locomotion", 64, 1, True, 1),
+    ("ms-human-700", 32, 2, False, 0),
+    ("ms-human-700", 32, 2, True, 0),
+    ("ms-human-700", 32, 2, True, 1),
+]
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("out", help="JSON file to write")
+    p.add_argument("--legs-steps", type=int, default=12_800, help="env steps of each legs-model row")
+    p.add_argument("--full-steps", type=int, default=6_400, help="env steps of each MS-Human-700 row")
+    p.add_argument("--models", nargs="+", default=None, help="only these models' rows")
+    args = p.parse_args(argv)
+
+    import mujoco
+    import torch
+
+    from mshuman.bench.training import recipe_training_rate
+
+    rows = [r for r in ROWS if args.models is None or r[0] in args.models]
+    out = {"machine": {"cores": os.cpu_count(), "cpu": platform.processor() or platform.machine(),
+                       "torch": torch.__version__, "mujoco": mujoco.__version__},
+           "note": "benchmarks/recipe_training.py: mshuman.bench.training.recipe_training_rate, e2e, quick recipe, "
+                   "one update per 64 env steps; one run", "rows": []}
+    for i, (model, n_envs, workers, overlap, threads) in enumerate(rows, 1):
+        steps = args.legs_steps if model.endswith("locomotion") else args.full_steps
+        print(f"[{i}/{len(rows)}] {model}: {n_envs} envs on {workers} workers, overlap_updates={overlap}, "
+              f"update_threads={threads}, {steps} env steps", file=sys.stderr, flush=True)
+        row = recipe_training_rate(model, n_envs=n_envs, n_workers=workers, env_steps_per_update=64, steps=steps,
+                                   overlap_updates=overlap, update_threads=threads)
+        out["rows"].append({"model": model, **row})
+        print(f"    {row['training_env_steps_per_s']:.0f} env steps/s, one env {row['single_env_steps_per_s']:.0f}, "
+              f"ratio {row['training_to_envs_ratio']:.2f}", file=sys.stderr, flush=True)
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(out, indent=1) + "\n")  # every finished row kept
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
