@@ -3,8 +3,8 @@ several worker and update settings, in one run: SB3's sample-then-update turns a
 
     python benchmarks/recipe_training.py benchmarks/results/recipe-training-overlap-2core.json
 
-Each row is `mshuman.bench.training.recipe_training_rate` (its docstring says what every key means); rows of
-one model alternate serial and overlapped so machine load hits both alike. Run it on idle cores.
+Each row is `mshuman.bench.training.recipe_training_rate` (its docstring says what every key means), with
+one env's own rate measured again in each row. The rows run one after another, so run it on idle cores.
 """
 
 from __future__ import annotations

@@ -49,7 +49,6 @@ class Timed:
         self._overlapped_env = None  # the env whose steps the updates overlap (overlap_with)
         self._deferred: tuple | None = None  # (args, kwargs) of the update due, run during the next step
         self._serial_next = False
-        self._in_rollout_update_s = 0.0
         super().__init__(*args, **kwargs)
 
     # ---- updates ----------------------------------------------------------------------------------------
@@ -77,7 +76,7 @@ class Timed:
         if self._deferred is not None:
             args, kwargs = self._deferred
             self._deferred = None
-            self._in_rollout_update_s += self._update(*args, **kwargs)
+            self._update(*args, **kwargs)
 
     def train(self, *args, **kwargs) -> None:
         if self._overlapped_env is not None and not self._serial_next:
@@ -88,8 +87,8 @@ class Timed:
         self.run_deferred_update()
         self._update(*args, **kwargs)
 
-    def _update(self, *args, **kwargs) -> float:
-        """SB3's ``train`` on ``update_threads`` threads, timed, then ``after_update``; its time (s)."""
+    def _update(self, *args, **kwargs) -> None:
+        """SB3's ``train`` on ``update_threads`` threads, timed, then ``after_update``."""
         t = time.perf_counter()
         if self.update_threads:
             import torch
@@ -102,16 +101,14 @@ class Timed:
                 torch.set_num_threads(threads)
         else:
             super().train(*args, **kwargs)
-        dt = time.perf_counter() - t
-        self.update_time_s += dt
+        self.update_time_s += time.perf_counter() - t
         if self.after_update is not None:
             self.after_update()
-        return dt
 
     def collect_rollouts(self, *args, **kwargs):
-        t, inside = time.perf_counter(), self._in_rollout_update_s
+        t, updates = time.perf_counter(), self.update_time_s  # overlapped updates run inside: not rollout time
         out = super().collect_rollouts(*args, **kwargs)
-        self.rollout_time_s += time.perf_counter() - t - (self._in_rollout_update_s - inside)
+        self.rollout_time_s += time.perf_counter() - t - (self.update_time_s - updates)
         return out
 
     def learn(self, *args, **kwargs):
@@ -121,7 +118,7 @@ class Timed:
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "after_update", "update_time_s", "rollout_time_s", "update_threads",
-                "_overlapped_env", "_deferred", "_serial_next", "_in_rollout_update_s"]
+                "_overlapped_env", "_deferred", "_serial_next"]
 
     # ---- SB3's own counters (its private fields, read here only) -----------------------------------------
     @property
