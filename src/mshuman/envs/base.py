@@ -29,7 +29,8 @@ import numpy as np
 from mshuman.envs.assist import RootHarness
 from mshuman.envs.config import WalkConfig, make_config
 from mshuman.envs.observation import ObservationNormaliser
-from mshuman.envs.task_core import TrackingLayout, error_sums, fell_test, summary_errors
+from mshuman.envs.kernels import clip_excitation, state_is_sane, tracking_sums
+from mshuman.envs.task_core import TrackingLayout, fell_test, summary_errors
 from mshuman.errors import MshumanError
 from mshuman.models.loading import LoadedModel, compile_spec, load_model
 from mshuman.models.muscle import MuscleParams
@@ -38,8 +39,8 @@ from mshuman.models.tree import arm_bodies, joint_couplings
 
 _FREE, _BALL = int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL)
 _SLIDE, _HINGE = int(mujoco.mjtJoint.mjJNT_SLIDE), int(mujoco.mjtJoint.mjJNT_HINGE)
-_BAD_STATE_WARNINGS = np.array([int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQVEL),
-                                int(mujoco.mjtWarning.mjWARN_BADQACC)])
+_BAD_STATE_WARNINGS = (int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQVEL),
+                       int(mujoco.mjtWarning.mjWARN_BADQACC))
 LOCK_PREFIX = "mshuman_lock_"
 MUJOCO_LOGGER = logging.getLogger("mshuman.mujoco")
 
@@ -364,19 +365,18 @@ class MuscleEnv(gym.Env):
         if qref is None:
             qref, vref = self._ref_now
         js, q, layout = self.joints, self.data.qpos, self.tracking_layout
-        dq = q - qref  # quaternion columns are meaningless here and not used
-        pos_sq, vel_sq, concerned_sq, eq = error_sums(dq, self.data.qvel - vref, layout)
-        pos_sq, vel_sq, concerned_sq = float(pos_sq), float(vel_sq), float(concerned_sq)
+        pos_sq, vel_sq, concerned_sq, joint_max, root_offset = tracking_sums(
+            q, self.data.qvel, qref, vref, layout.tracked_q, layout.tracked_v, layout.concerned_q,
+            js.root_horizontal)  # quaternion columns are not among the compared ones
         if js.root_quat >= 0:  # free root: orientation error as a rotation vector
             a = js.root_quat
             mujoco.mju_subQuat(self._quat_err, q[a:a + 4], qref[a:a + 4])
             concerned_sq += float(self._quat_err @ self._quat_err)
         out = summary_errors(pos_sq, vel_sq, concerned_sq, q, qref, layout)
-        hx, hy = js.root_horizontal
         out["pelvis_height"], out["reference_pelvis_height"] = (float(out["pelvis_height"]),
                                                                  float(out["reference_pelvis_height"]))
-        out["joint_max"] = float(max(eq.max(), -eq.min())) if len(eq) else 0.0
-        out["root_offset"] = math.hypot(float(dq[hx]), float(dq[hy]))
+        out["joint_max"] = joint_max
+        out["root_offset"] = root_offset
         return out
 
     def joint_errors(self) -> dict[str, float]:
@@ -484,24 +484,26 @@ class MuscleEnv(gym.Env):
         if a.shape != (self.n_muscles,):
             raise InvalidActionError(f"action has shape {a.shape}; {type(self).__name__} needs ({self.n_muscles},): "
                                      f"one excitation in [0, 1] per muscle (env.unwrapped.muscle_names)")
-        u = self._u
-        np.clip(a, 0.0, 1.0, out=u)  # NaN stays NaN
-        if math.isnan(float(u.sum())):
-            bad = np.flatnonzero(np.isnan(u))
+        if a.dtype.kind != "f":
+            a = a.astype(np.float64)
+        changed, first_nan = clip_excitation(a, self._u)
+        if first_nan >= 0:
+            bad = np.flatnonzero(np.isnan(a))
             names = ", ".join(self.muscle_names[i] for i in bad[:5]) + (" ..." if len(bad) > 5 else "")
             raise InvalidActionError(f"action contains NaN for {len(bad)} muscle(s) ({names}); excitations must be "
                                      "numbers in [0, 1] (check the policy's output)")
-        self.data.ctrl[self._ctrl_rows] = u
-        return int(np.count_nonzero(u != a))
+        self.data.ctrl[self._ctrl_rows] = self._u
+        return int(changed)
 
     def _diverged(self) -> bool:
         d = self.data
-        bad = int(d.warning.number[_BAD_STATE_WARNINGS].sum())
+        n = d.warning.number
+        i, j, k = _BAD_STATE_WARNINGS
+        bad = int(n[i] + n[j] + n[k])
         if bad != self._bad_warnings:
             self._bad_warnings = bad
             return True
-        v2 = float(d.qvel @ d.qvel)  # NaN/inf propagate; bounds max |q̇| from above
-        return not (v2 <= self._max_qvel_sq) or not math.isfinite(float(d.qacc.sum()))
+        return not state_is_sane(d.qvel, d.qacc, self._max_qvel_sq)  # |q̇|² bounds max |q̇|; NaN/inf fail
 
     def step(self, action):
         clipped_actions = self._set_action(action)

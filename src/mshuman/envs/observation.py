@@ -39,6 +39,7 @@ import mujoco
 import numpy as np
 
 from mshuman.envs.config import ObservationScales
+from mshuman.envs.kernels import fill_observation, index_array
 from mshuman.envs.task_core import ObservationMap
 from mshuman.models.muscle import MuscleParams
 
@@ -99,8 +100,8 @@ class ObservationNormaliser:
                  scales: ObservationScales | None = None):
         scales = scales or ObservationScales()
         self.clip = float(scales.clip)
-        self.qpos_columns = np.asarray(qpos_columns, dtype=int)
-        self.root_horizontal = np.asarray(root_horizontal, dtype=int)
+        self.qpos_columns = index_array(qpos_columns)
+        self.root_horizontal = index_array(root_horizontal)
         offset, scale = qpos_normalisation(model, scales)
         self._q_offset = offset[self.qpos_columns]
         self._q_inv = 1.0 / scale[self.qpos_columns]
@@ -109,6 +110,7 @@ class ObservationNormaliser:
         n = len(muscles.ids)
         self._act_rows = _as_slice(np.asarray(model.actuator_actadr[muscles.ids], dtype=int))
         self._muscle_rows = _as_slice(muscles.ids)
+        self._muscle_index, self._act_index = index_array(muscles.ids), index_array(model.actuator_actadr[muscles.ids])
         self._force_scale = -1.0 / muscles.f_max  # MuJoCo reports a pulling muscle's force as negative
         L0 = muscles.optimal_length
         ok = L0 > 0
@@ -145,40 +147,16 @@ class ObservationNormaliser:
         ``repair`` replaces non-finite values by 0 (used after a divergence, so the last observation stays
         usable by a learner).
         """
-        v = self._views
-        angle = 2.0 * math.pi * phase
-        v["phase"][0] = math.sin(angle)
-        v["phase"][1] = math.cos(angle)
-        q = v["qpos"]
-        np.take(data.qpos, self.qpos_columns, out=q)
-        q -= self._q_offset
-        q *= self._q_inv
-        np.multiply(data.qvel, self._v_inv, out=v["qvel"])
-        rows = self._muscle_rows
-        np.multiply(data.actuator_force[rows], self._force_scale, out=v["muscle_force"])
-        length = v["muscle_length"]
-        np.multiply(data.actuator_length[rows], self._length_scale, out=length)
-        length += self._length_offset
-        np.multiply(data.actuator_velocity[rows], self._velocity_scale, out=v["muscle_velocity"])
-        v["muscle_activation"][:] = data.act[self._act_rows]
-        tq = v["target_qpos"]
-        np.take(target_qpos, self.qpos_columns, out=tq)
-        tq -= self._q_offset
-        tq *= self._q_inv
-        np.multiply(target_qvel, self._v_inv, out=v["target_qvel"])
-        off = v["target_root_offset"]
-        np.subtract(target_qpos[self.root_horizontal], data.qpos[self.root_horizontal], out=off)
-        off *= self._root_inv
         if task:
             for name, value in task.items():
-                np.multiply(value, self._task_inv[name], out=v[name])
+                np.multiply(value, self._task_inv[name], out=self._views[name])
+        angle = 2.0 * math.pi * phase
         buf = self.buffer
-        if repair:
-            np.nan_to_num(buf, copy=False, nan=0.0, posinf=self.clip, neginf=-self.clip)
-        clipped = 0
-        if buf.max() > self.clip or buf.min() < -self.clip:
-            clipped = int(np.count_nonzero(np.abs(buf) > self.clip))
-            np.clip(buf, -self.clip, self.clip, out=buf)
+        clipped = fill_observation(
+            buf, math.sin(angle), math.cos(angle), data.qpos, data.qvel, data.actuator_force, data.actuator_length,
+            data.actuator_velocity, data.act, target_qpos, target_qvel, self.qpos_columns, self._q_offset,
+            self._q_inv, self._v_inv, self._muscle_index, self._act_index, self._force_scale, self._length_scale,
+            self._length_offset, self._velocity_scale, self.root_horizontal, self._root_inv, self.clip, repair)
         self.last = buf.astype(np.float32)
         return self.last, clipped
 

@@ -234,7 +234,7 @@ class ModelReference:
     # ---- time --------------------------------------------------------------------------------------
     def phase(self, t) -> np.ndarray:
         """Gait phase in [0, 1) (cycles) or clip progress clamped to [0, 1] (clips)."""
-        if np.ndim(t) == 0:
+        if isinstance(t, float) or np.ndim(t) == 0:  # the step loop's query: a float
             x = float(t)
             return (x % self.period) / self.period if self.cyclic else min(max(x / self.duration, 0.0), 1.0)
         t = np.asarray(t, dtype=float)

@@ -1,0 +1,156 @@
+"""The per-step arithmetic of one CPU env, compiled (Numba): excitation clipping, the divergence test, the
+tracking-error sums and the observation fill.
+
+On the 100-muscle legs model ``mj_step`` takes about 0.9 ms per control step, and the same work written as
+NumPy calls (some forty of them, ~1 µs each, plus the caches they cool for MuJoCo) cost 0.11 ms more: the
+env ran at 0.82-0.88 of raw ``mj_step``. One compiled call per part costs 1-3 µs. The formulas are the
+ones of :mod:`mshuman.envs.task_core` and :class:`~mshuman.envs.observation.ObservationNormaliser`, which
+document them; the batched torch backend computes the same with array operations, and the tests compare
+these kernels with those array formulas (tests/envs/test_kernels.py).
+
+Every kernel takes plain float64/int64 arrays (MjData's fields as they are) and writes into buffers the
+caller owns; none allocates. Elementwise products keep NumPy's operation order (no fused multiply-add,
+``fastmath`` off), so an observation is bit-for-bit what the NumPy formula gives; the sums are sequential,
+so they differ from NumPy's pairwise sums in the last bits only. ``cache=True`` compiles once per machine
+(Numba's cache beside this file, or ``NUMBA_CACHE_DIR``); a process then loads them in milliseconds.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def clip_excitation(action, out):
+    """``out[:] = clip(action, 0, 1)`` unless ``action`` holds a NaN. Returns (entries changed by the clip,
+    index of the first NaN or -1); with a NaN ``out`` is left as it was."""
+    n = action.size
+    for i in range(n):
+        if action[i] != action[i]:
+            return 0, i
+    changed = 0
+    for i in range(n):
+        x = float(action[i])
+        if x < 0.0:
+            x = 0.0
+            changed += 1
+        elif x > 1.0:
+            x = 1.0
+            changed += 1
+        out[i] = x
+    return changed, -1
+
+
+@njit(cache=True, nogil=True)
+def state_is_sane(qvel, qacc, max_qvel_sq):
+    """True when ``|q̇|² <= max_qvel_sq`` and every ``q̈`` is finite (NaN and inf fail both)."""
+    v2 = 0.0
+    for i in range(qvel.size):
+        v2 += qvel[i] * qvel[i]
+    s = 0.0
+    for i in range(qacc.size):
+        s += qacc[i]
+    return v2 <= max_qvel_sq and math.isfinite(s)
+
+
+@njit(cache=True, nogil=True)
+def tracking_sums(qpos, qvel, ref_q, ref_v, tracked_q, tracked_v, concerned_q, root_horizontal):
+    """:func:`mshuman.envs.task_core.error_sums` of one state plus what the step reports beside it:
+    (position², velocity², concerned² (without a free root's orientation), max |position error| (NaN if
+    any is), pelvis offset from the reference in the horizontal plane (m))."""
+    pos = 0.0
+    jmax = 0.0
+    nan = False
+    for k in range(tracked_q.size):
+        i = tracked_q[k]
+        e = qpos[i] - ref_q[i]
+        pos += e * e
+        a = abs(e)
+        if a != a:
+            nan = True
+        elif a > jmax:
+            jmax = a
+    vel = 0.0
+    for k in range(tracked_v.size):
+        i = tracked_v[k]
+        e = qvel[i] - ref_v[i]
+        vel += e * e
+    con = 0.0
+    for k in range(concerned_q.size):
+        i = concerned_q[k]
+        e = qpos[i] - ref_q[i]
+        con += e * e
+    r2 = 0.0
+    for k in range(root_horizontal.size):
+        i = root_horizontal[k]
+        e = qpos[i] - ref_q[i]
+        r2 += e * e
+    return pos, vel, con, (math.nan if nan else jmax), math.sqrt(r2)
+
+
+@njit(cache=True, nogil=True)
+def fill_observation(buf, sin_phase, cos_phase, qpos, qvel, force, length, velocity, act, target_q, target_v,
+                     qpos_columns, q_offset, q_inv, v_inv, muscle_rows, act_rows, force_scale, length_scale,
+                     length_offset, velocity_scale, root_horizontal, root_inv, clip, repair):
+    """Write the observation's standard parts into ``buf`` in the layout of
+    :class:`~mshuman.envs.observation.ObservationNormaliser` (task entries after them are the caller's,
+    already written), then, over the whole buffer, replace non-finite values by 0 / ±clip when ``repair``
+    and clip to ±clip. Returns the number of entries clipped."""
+    buf[0] = sin_phase
+    buf[1] = cos_phase
+    k = 2
+    for j in range(qpos_columns.size):
+        buf[k] = (qpos[qpos_columns[j]] - q_offset[j]) * q_inv[j]
+        k += 1
+    for j in range(qvel.size):
+        buf[k] = qvel[j] * v_inv[j]
+        k += 1
+    n = muscle_rows.size
+    for j in range(n):
+        buf[k] = force[muscle_rows[j]] * force_scale[j]
+        k += 1
+    for j in range(n):
+        buf[k] = length[muscle_rows[j]] * length_scale[j] + length_offset[j]
+        k += 1
+    for j in range(n):
+        buf[k] = velocity[muscle_rows[j]] * velocity_scale[j]
+        k += 1
+    for j in range(n):
+        buf[k] = act[act_rows[j]]
+        k += 1
+    for j in range(qpos_columns.size):
+        buf[k] = (target_q[qpos_columns[j]] - q_offset[j]) * q_inv[j]
+        k += 1
+    for j in range(target_v.size):
+        buf[k] = target_v[j] * v_inv[j]
+        k += 1
+    for j in range(root_horizontal.size):
+        i = root_horizontal[j]
+        buf[k] = (target_q[i] - qpos[i]) * root_inv
+        k += 1
+    clipped = 0
+    for j in range(buf.size):
+        x = buf[j]
+        if repair and not math.isfinite(x):
+            x = 0.0 if x != x else (clip if x > 0 else -clip)
+            buf[j] = x
+        if x > clip:
+            buf[j] = clip
+            clipped += 1
+        elif x < -clip:
+            buf[j] = -clip
+            clipped += 1
+    return clipped
+
+
+def index_array(rows) -> np.ndarray:
+    """A slice or index sequence as the int64 index array the kernels take."""
+    if isinstance(rows, slice):
+        return np.arange(rows.start or 0, rows.stop, rows.step or 1, dtype=np.int64)
+    return np.ascontiguousarray(rows, dtype=np.int64)
+
+
+__all__ = ["clip_excitation", "fill_observation", "index_array", "state_is_sane", "tracking_sums"]
