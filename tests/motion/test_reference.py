@@ -104,3 +104,18 @@ def test_shared_cycle_layout_is_exact(ms_human, walking_gait_file):
     tt = np.linspace(0, 2 * ref.period, 2341)
     dv = np.abs(np.diff(ref.qvel(tt), axis=0)).max()
     assert dv < 0.5  # rad/s per 1 ms step
+
+
+@pytest.mark.parametrize("cyclic", [True, False])
+def test_state_is_qpos_and_qvel_together(small, cyclic):
+    adv = np.zeros(small.nq)
+    adv[0] = 1.2 if cyclic else 0.0
+    ref = ModelReference(small, _table(small), framerate=40.0, cyclic=cyclic, advance=adv)
+    t = np.linspace(-0.3, 2.5 * ref.duration, 97)  # clip ends too
+    q, v = ref.state(t)
+    np.testing.assert_array_equal(q, ref.qpos(t))
+    np.testing.assert_array_equal(v, ref.qvel(t))
+    q1, v1 = ref.state(0.37)  # the scalar path
+    assert q1.shape == (small.nq,) and v1.shape == (small.nv,)
+    np.testing.assert_array_equal(q1, ref.qpos(0.37))
+    np.testing.assert_array_equal(v1, ref.qvel(0.37))

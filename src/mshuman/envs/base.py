@@ -462,7 +462,7 @@ class MuscleEnv(gym.Env):
 
     def _reference_table(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """q^r and q̇^r at ``times``, (n, nq) and (n, nv); a task may complete them (the exo joints)."""
-        return self.reference.qpos(times), self.reference.qvel(times)
+        return self.reference.state(times)
 
     def _reference_at(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """q^r, q̇^r at control step ``k`` of the episode (time t0 + k control_dt), as read-only rows.

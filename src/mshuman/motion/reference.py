@@ -275,7 +275,21 @@ class ModelReference:
         """q^r(t): (nq,) for scalar t, (len(t), nq) for an array."""
         t_arr = np.atleast_1d(np.asarray(t, dtype=float))
         tl, cycles = self._local(t_arr)
-        q = self._eval(tl)
+        q = self._positions(t_arr, cycles, self._eval(tl))
+        return q[0] if np.ndim(t) == 0 else q
+
+    def state(self, t) -> tuple[np.ndarray, np.ndarray]:
+        """(q^r(t), q̇^r(t)) as :meth:`qpos` and :meth:`qvel` give them, from one spline evaluation of the
+        positions (the episode start's reference table)."""
+        t_arr = np.atleast_1d(np.asarray(t, dtype=float))
+        tl, cycles = self._local(t_arr)
+        raw = self._eval(tl)
+        q = self._positions(t_arr, cycles, raw.copy() if self._quat_v else raw)
+        v = self._velocities(t_arr, tl, raw)
+        return (q[0], v[0]) if np.ndim(t) == 0 else (q, v)
+
+    def _positions(self, t_arr: np.ndarray, cycles: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """Spline values ``q`` (changed in place) -> q^r: the cycles' advance added, quaternions normalised."""
         if self.cyclic:
             q += cycles[:, None] * self.advance[None, :]
         if len(t_arr) == 1:
@@ -284,12 +298,18 @@ class ModelReference:
         else:
             for c in self._quat:
                 q[:, c:c + 4] /= np.linalg.norm(q[:, c:c + 4], axis=1, keepdims=True)
-        return q[0] if np.ndim(t) == 0 else q
+        return q
 
     def qvel(self, t) -> np.ndarray:
         """q̇^r(t) in qvel layout, from the spline derivative: (nv,) or (len(t), nv)."""
         t_arr = np.atleast_1d(np.asarray(t, dtype=float))
         tl, _ = self._local(t_arr)
+        v = self._velocities(t_arr, tl, self._eval(tl) if self._quat_v else None)
+        return v[0] if np.ndim(t) == 0 else v
+
+    def _velocities(self, t_arr: np.ndarray, tl: np.ndarray, q: np.ndarray | None) -> np.ndarray:
+        """q̇^r at local times ``tl`` (rows (len(t), nv)); ``q``: the spline values there (read for the
+        quaternion joints' angular velocity, None without such joints)."""
         dq = self._eval(tl, derivative=True)
         if self.cyclic:
             dq += self.advance[None, :] / self.period
@@ -298,7 +318,7 @@ class ModelReference:
         v = np.zeros((len(t_arr), self.nv))
         v[:, self._scalar_v] = dq[:, self._scalar_q]
         if self._quat_v and len(t_arr) == 1:
-            q = self._eval(tl)[0]
+            q = q[0]
             for qa, va in self._quat_v:
                 w0, x0, y0, z0 = q[qa:qa + 4].tolist()
                 a0, b0, c0, d0 = dq[0, qa:qa + 4].tolist()
@@ -307,7 +327,6 @@ class ModelReference:
                 v[0, va + 1] = 2 * (w0 * c0 + x0 * d0 - y0 * a0 - z0 * b0) / n2
                 v[0, va + 2] = 2 * (w0 * d0 - x0 * c0 + y0 * b0 - z0 * a0) / n2
         elif self._quat_v:
-            q = self._eval(tl)
             for qa, va in self._quat_v:
                 quat = q[:, qa:qa + 4]
                 norm = np.linalg.norm(quat, axis=1, keepdims=True)
@@ -318,4 +337,4 @@ class ModelReference:
                 v[:, va] = 2 * (w0 * b0 - x0 * a0 - y0 * d0 + z0 * c0)
                 v[:, va + 1] = 2 * (w0 * c0 + x0 * d0 - y0 * a0 - z0 * b0)
                 v[:, va + 2] = 2 * (w0 * d0 - x0 * c0 + y0 * b0 - z0 * a0)
-        return v[0] if np.ndim(t) == 0 else v
+        return v
