@@ -27,3 +27,35 @@ def test_a_restored_task_steps_exactly_as_the_original(fixture, request):
         assert np.array_equal(o1, o2) and r1 == r2 and (t1, tr1) == (t2, tr2)
     with pytest.raises(MshumanError, match="another model"):
         env.set_state({**state, "mj": state["mj"][:-1]})
+
+
+@pytest.mark.parametrize("fixture", ["walk_ms", "exo_myo"])
+def test_reset_is_mj_resetData_for_every_step_after_it(fixture, request):
+    """reset copies a clean integration state instead of clearing MjData (MuscleEnv._reset_data): the episode
+    after it steps bit for bit as after a full ``mj_resetData``, also after a diverged episode."""
+    import mujoco
+
+    env = request.getfixturevalue(fixture).unwrapped
+    rng = np.random.default_rng(1)
+    actions = rng.random((8, env.action_space.shape[0])).astype(env.action_space.dtype)
+
+    def episode(clear: bool):
+        env.reset(seed=5)
+        for a in actions:
+            env.step(a)
+        env.data.qvel[:] = 1e9  # a divergence: MuJoCo's warning counters and a wild state stay behind
+        env.data.qfrc_applied[:] = 3.0
+        env.data.act[:] = 0.7
+        assert env.step(actions[0])[4]["diverged"]
+        if clear:
+            mujoco.mj_resetData(env.model, env.data)
+        obs, _ = env.reset(seed=6)
+        return obs, [env.step(a) for a in actions]
+
+    o1, steps1 = episode(clear=False)
+    o2, steps2 = episode(clear=True)
+    assert np.array_equal(o1, o2)
+    for (a1, r1, t1, tr1, i1), (a2, r2, t2, tr2, i2) in zip(steps1, steps2):
+        assert np.array_equal(a1, a2) and r1 == r2 and (t1, tr1) == (t2, tr2)
+        assert not i1["diverged"] and i1["tracking_error"] == i2["tracking_error"]
+    assert int(env.data.warning.number.sum()) == 0
