@@ -2,9 +2,13 @@
 several worker and update settings, in one run: SB3's sample-then-update turns against overlapped updates.
 
     python benchmarks/recipe_training.py benchmarks/results/recipe-training-overlap-2core.json
+    PYTHONPATH=../old/src python benchmarks/recipe_training.py OUT.json --rows 4 1 --label before  # another version
+
 
 Each row is `mshuman.bench.training.recipe_training_rate` (its docstring says what every key means), with
 one env's own rate measured again in each row. The rows run one after another, so run it on idle cores.
+``--rows`` picks rows of the table (0-based), ``--label`` names the version measured; an existing file gets
+the new rows appended, so that two versions (another checkout's ``src`` on ``PYTHONPATH``) compare in one session.
 """
 
 from __future__ import annotations
@@ -34,6 +38,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--legs-steps", type=int, default=12_800, help="env steps of each legs-model row")
     p.add_argument("--full-steps", type=int, default=6_400, help="env steps of each MS-Human-700 row")
     p.add_argument("--models", nargs="+", default=None, help="only these models' rows")
+    p.add_argument("--rows", nargs="+", type=int, default=None, help="only these rows of ROWS (0-based)")
+    p.add_argument("--label", default="this checkout", help="name of the version measured")
     args = p.parse_args(argv)
 
     import mujoco
@@ -41,22 +47,25 @@ def main(argv: list[str] | None = None) -> int:
 
     from mshuman.bench.training import recipe_training_rate
 
-    rows = [r for r in ROWS if args.models is None or r[0] in args.models]
-    out = {"machine": {"cores": os.cpu_count(), "cpu": platform.processor() or platform.machine(),
-                       "torch": torch.__version__, "mujoco": mujoco.__version__},
-           "note": "benchmarks/recipe_training.py: mshuman.bench.training.recipe_training_rate, e2e, quick recipe, "
-                   "one update per 64 env steps; one run", "rows": []}
+    rows = [r for i, r in enumerate(ROWS) if (args.models is None or r[0] in args.models)
+            and (args.rows is None or i in args.rows)]
+    path = Path(args.out)
+    out = json.loads(path.read_text()) if path.exists() else {
+        "machine": {"cores": os.cpu_count(), "cpu": platform.processor() or platform.machine(),
+                    "torch": torch.__version__, "mujoco": mujoco.__version__},
+        "note": "benchmarks/recipe_training.py: mshuman.bench.training.recipe_training_rate, e2e, quick recipe, "
+                "one update per 64 env steps; one run", "rows": []}
     for i, (model, n_envs, workers, overlap, threads) in enumerate(rows, 1):
         steps = args.legs_steps if model.endswith("locomotion") else args.full_steps
         print(f"[{i}/{len(rows)}] {model}: {n_envs} envs on {workers} workers, overlap_updates={overlap}, "
               f"update_threads={threads}, {steps} env steps", file=sys.stderr, flush=True)
         row = recipe_training_rate(model, n_envs=n_envs, n_workers=workers, env_steps_per_update=64, steps=steps,
                                    overlap_updates=overlap, update_threads=threads)
-        out["rows"].append({"model": model, **row})
-        print(f"    {row['training_env_steps_per_s']:.0f} env steps/s, one env {row['single_env_steps_per_s']:.0f}, "
+        out["rows"].append({"version": args.label, "model": model, **row})
+        print(f"    {args.label}: {row['training_env_steps_per_s']:.0f} env steps/s, one env {row['single_env_steps_per_s']:.0f}, "
               f"ratio {row['training_to_envs_ratio']:.2f}", file=sys.stderr, flush=True)
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(out, indent=1) + "\n")  # every finished row kept
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(out, indent=1) + "\n")  # every finished row kept
     return 0
 
 

@@ -13,6 +13,7 @@ caller owns; none allocates. Elementwise products keep NumPy's operation order (
 ``fastmath`` off), so an observation is bit-for-bit what the NumPy formula gives; the sums are sequential,
 so they differ from NumPy's pairwise sums in the last bits only. ``cache=True`` compiles once per machine
 (Numba's cache beside this file, or ``NUMBA_CACHE_DIR``); a process then loads them in milliseconds.
+Importing Numba adds about 0.1 GB to each process (a training worker: 0.48 → 0.58 GB, measured).
 """
 
 from __future__ import annotations

@@ -107,7 +107,7 @@ def _stage_env(config_dict: dict, rep_dir: str, monitor_file: str | None, base: 
     return Monitor(env, filename=monitor_file)
 
 
-WORKER_MEMORY_GB = 1.0  # about what one worker process holds (torch, SB3, the task): 0.6 GB measured on the legs model
+WORKER_MEMORY_GB = 1.0  # about what one worker process holds (torch, SB3, Numba, the task): 0.58 GB measured on either model
 ENV_MEMORY_GB = 0.1  # each further env in a worker (vec_env = workers): 85-88 MB measured on both MS-Human-700 models
 
 
