@@ -3,7 +3,8 @@ tracking-error sums and the observation fill.
 
 On the 100-muscle legs model ``mj_step`` takes about 0.9 ms per control step, and the same work written as
 NumPy calls (some forty of them, ~1 µs each, plus the caches they cool for MuJoCo) cost 0.11 ms more: the
-env ran at 0.82-0.88 of raw ``mj_step``. One compiled call per part costs 1-3 µs. The formulas are the
+env ran at 0.81-0.86 of raw ``mj_step`` (0.90-0.94 compiled; benchmarks/README.md). One compiled call per
+part costs 1-3 µs. The formulas are the
 ones of :mod:`mshuman.envs.task_core` and :class:`~mshuman.envs.observation.ObservationNormaliser`, which
 document them; the batched torch backend computes the same with array operations, and the tests compare
 these kernels with those array formulas (tests/envs/test_kernels.py).
