@@ -94,6 +94,14 @@ def tracking_sums(qpos, qvel, ref_q, ref_v, tracked_q, tracked_v, concerned_q, r
 
 
 @njit(cache=True, nogil=True)
+def _write_positions(buf, k, q, columns, offset, inv):
+    """``buf[k:k + n] = (q[columns] - offset) * inv`` (joint positions, observed or targets); returns k + n."""
+    for j in range(columns.size):
+        buf[k + j] = (q[columns[j]] - offset[j]) * inv[j]
+    return k + columns.size
+
+
+@njit(cache=True, nogil=True)
 def fill_observation(buf, sin_phase, cos_phase, qpos, qvel, force, length, velocity, act, target_q, target_v,
                      qpos_columns, q_offset, q_inv, v_inv, muscle_rows, act_rows, force_scale, length_scale,
                      length_offset, velocity_scale, root_horizontal, root_inv, clip, repair):
@@ -103,10 +111,7 @@ def fill_observation(buf, sin_phase, cos_phase, qpos, qvel, force, length, veloc
     and clip to ±clip. Returns the number of entries clipped."""
     buf[0] = sin_phase
     buf[1] = cos_phase
-    k = 2
-    for j in range(qpos_columns.size):
-        buf[k] = (qpos[qpos_columns[j]] - q_offset[j]) * q_inv[j]
-        k += 1
+    k = _write_positions(buf, 2, qpos, qpos_columns, q_offset, q_inv)
     for j in range(qvel.size):
         buf[k] = qvel[j] * v_inv[j]
         k += 1
@@ -123,9 +128,7 @@ def fill_observation(buf, sin_phase, cos_phase, qpos, qvel, force, length, veloc
     for j in range(n):
         buf[k] = act[act_rows[j]]
         k += 1
-    for j in range(qpos_columns.size):
-        buf[k] = (target_q[qpos_columns[j]] - q_offset[j]) * q_inv[j]
-        k += 1
+    k = _write_positions(buf, k, target_q, qpos_columns, q_offset, q_inv)
     for j in range(target_v.size):
         buf[k] = target_v[j] * v_inv[j]
         k += 1
