@@ -479,7 +479,11 @@ class _Trainer:
             self.bar.set_description(f"{stage.name} ({stage.representation})")
         if remaining > 0:
             with _graceful_interrupt(limit, self.say):
-                model.learn(remaining, callback=callbacks, reset_num_timesteps=ckpt is None, log_interval=4)
+                # SB3 writes its rollout/ and train/ scalars every log_interval episodes: 4 per env. A fixed 4 made
+                # 64 envs of 2-3-step early episodes write TensorBoard 6-7 times per vector step (0.44 ms each,
+                # 45 % of the main process's own work between steps: cProfile, benchmarks/README.md)
+                model.learn(remaining, callback=callbacks, reset_num_timesteps=ckpt is None,
+                            log_interval=4 * cfg.n_envs)
         if limit.stopped:
             self.timers = dict(read_json(run.latest_checkpoint(stage.name) / "state.json", dict)["timers"])
             raise _Stopped(limit.reason)
