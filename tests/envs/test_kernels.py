@@ -7,8 +7,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from mshuman.envs.kernels import clip_excitation, index_array, state_is_sane, tracking_sums
-from mshuman.envs.task_core import error_sums
+from mshuman.envs.kernels import clip_excitation, state_is_sane, tracking_sums
+from mshuman.envs.task_core import error_sums, index_array
 
 
 def _observation_formula(d, phase, tq, tv, m, size):

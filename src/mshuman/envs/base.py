@@ -404,7 +404,7 @@ class MuscleEnv(gym.Env):
         ``mjSTATE_INTEGRATION``: q, q̇, activations, controls, applied forces, warm start), its warning
         counters, the episode's variables (:attr:`EPISODE_STATE`) and the random generator. With
         :meth:`set_state` a run resumed from a checkpoint steps exactly as the uninterrupted one."""
-        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        spec = _INTEGRATION
         mj = np.empty(mujoco.mj_stateSize(self.model, spec))
         mujoco.mj_getState(self.model, self.data, mj, spec)
         return {"mj": mj, "warnings": self.data.warning.number.copy(),
@@ -413,7 +413,7 @@ class MuscleEnv(gym.Env):
 
     def set_state(self, state: dict) -> None:
         """Continue from a :meth:`get_state` of this task (same model)."""
-        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        spec = _INTEGRATION
         mj = np.asarray(state["mj"], dtype=float)
         if mj.shape != (mujoco.mj_stateSize(self.model, spec),):
             raise MshumanError(f"saved env state has {mj.size} numbers, this model's state {mujoco.mj_stateSize(self.model, spec)}: "

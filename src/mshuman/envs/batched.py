@@ -46,7 +46,7 @@ import torch
 
 from mshuman.envs.base import InvalidActionError
 from mshuman.envs.rewards import walk_reward_value
-from mshuman.envs.task_core import TrackingLayout, error_sums, fell_test, summary_errors
+from mshuman.envs.task_core import TrackingLayout, error_sums, fell_test, index_array, summary_errors
 from mshuman.envs.walk import WalkEnv
 from mshuman.errors import MshumanError
 
@@ -151,13 +151,6 @@ class BatchedState:
         return cls(*(stack(f) for f in ("qpos", "qvel", "act", "actuator_force", "actuator_length", "actuator_velocity")))
 
 
-def _rows(index) -> np.ndarray:
-    """An index array from a slice or an array of indices."""
-    if isinstance(index, slice):
-        return np.arange(index.start, index.stop)
-    return np.asarray(index, dtype=np.int64)
-
-
 def _sub_quat(qa: torch.Tensor, qb: torch.Tensor) -> torch.Tensor:
     """Batched ``mju_subQuat``: the rotation vector (N, 3) of conj(qb) ⊗ qa (what rotates qb into qa)."""
     wb, xb, yb, zb = qb.unbind(1)
@@ -191,7 +184,7 @@ class WalkTerms:
         cfg = env.config
 
         def idx(a):
-            return torch.as_tensor(_rows(a), dtype=torch.long, device=device)
+            return torch.as_tensor(index_array(a), dtype=torch.long, device=device)
 
         def const(a):
             return torch.as_tensor(np.asarray(a, dtype=np.float64), dtype=dtype, device=device)

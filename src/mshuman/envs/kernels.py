@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit
 
 
@@ -151,11 +150,4 @@ def fill_observation(buf, sin_phase, cos_phase, qpos, qvel, force, length, veloc
     return clipped
 
 
-def index_array(rows) -> np.ndarray:
-    """A slice or index sequence as the int64 index array the kernels take."""
-    if isinstance(rows, slice):
-        return np.arange(rows.start or 0, rows.stop, rows.step or 1, dtype=np.int64)
-    return np.ascontiguousarray(rows, dtype=np.int64)
-
-
-__all__ = ["clip_excitation", "fill_observation", "index_array", "state_is_sane", "tracking_sums"]
+__all__ = ["clip_excitation", "fill_observation", "state_is_sane", "tracking_sums"]

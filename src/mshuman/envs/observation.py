@@ -39,8 +39,8 @@ import mujoco
 import numpy as np
 
 from mshuman.envs.config import ObservationScales
-from mshuman.envs.kernels import fill_observation, index_array
-from mshuman.envs.task_core import ObservationMap
+from mshuman.envs.kernels import fill_observation
+from mshuman.envs.task_core import ObservationMap, index_array
 from mshuman.models.muscle import MuscleParams
 
 _FREE, _BALL = int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL)
@@ -108,9 +108,9 @@ class ObservationNormaliser:
         self._v_inv = 1.0 / qvel_normalisation(model, scales)
         self._root_inv = 1.0 / scales.root_offset
         n = len(muscles.ids)
-        self._act_rows = _as_slice(np.asarray(model.actuator_actadr[muscles.ids], dtype=int))
-        self._muscle_rows = _as_slice(muscles.ids)
-        self._muscle_index, self._act_index = index_array(muscles.ids), index_array(model.actuator_actadr[muscles.ids])
+        self._muscle_index = index_array(muscles.ids)  # the kernel's indices; the slices (views) for the map
+        self._act_index = index_array(model.actuator_actadr[muscles.ids])
+        self._act_rows, self._muscle_rows = _as_slice(self._act_index), _as_slice(self._muscle_index)
         self._force_scale = -1.0 / muscles.f_max  # MuJoCo reports a pulling muscle's force as negative
         L0 = muscles.optimal_length
         ok = L0 > 0

@@ -16,6 +16,13 @@ from dataclasses import dataclass
 import numpy as np
 
 
+def index_array(rows) -> np.ndarray:
+    """A slice or index sequence as an int64 index array (the compiled kernels and torch index with these)."""
+    if isinstance(rows, slice):
+        return np.arange(rows.start or 0, rows.stop, rows.step or 1, dtype=np.int64)
+    return np.ascontiguousarray(rows, dtype=np.int64)
+
+
 @dataclass(frozen=True)
 class TrackingLayout:
     """Which qpos/qvel coordinates the task compares with the reference (``MuscleEnv.tracking_layout``; the
