@@ -25,8 +25,7 @@ def test_bench_json_reports_all_figures(capsys, ms_human_dir, monkeypatch):
     assert r["raw_steps_per_s"] > 0 and r["env_steps_per_s"] > 0 and r["same_physics"] is True
     assert r["env_to_raw_ratio"] == pytest.approx(r["env_steps_per_s"] / r["raw_steps_per_s"])
     parts = r["breakdown"]
-    assert {"physics", "observation", "reward", "reference_query", "action", "divergence_check", "wrappers",
-            "other"} <= set(parts)
+    assert {"physics", "state_readout", "reward", "reference_query", "action", "wrappers", "other"} <= set(parts)
     assert parts["physics"]["ms_per_step"] > 0  # mj_step was timed inside env.step
     assert all(math.isfinite(p["fraction"]) and p["fraction"] >= 0 and p["ms_per_step"] >= 0 for p in parts.values())
     assert sum(p["fraction"] for p in parts.values()) >= 1 - 1e-9  # "other" closes the step: no time left out

@@ -7,7 +7,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from mshuman.envs.kernels import clip_excitation, state_is_sane, tracking_sums
+from mshuman.envs.kernels import after_physics, clip_excitation, quat_error_sq, state_is_sane, tracking_sums
 from mshuman.envs.task_core import error_sums, index_array
 
 
@@ -74,25 +74,81 @@ def test_tracking_sums_are_task_cores_error_sums(fixture, request):
     qref = q + rng.normal(0, 0.1, q.size)
     vref = v + rng.normal(0, 1.0, v.size)
     pos, vel, con, jmax, root = tracking_sums(q, v, qref, vref, L.tracked_q, L.tracked_v, L.concerned_q,
-                                              js.root_horizontal)
+                                              js.root_horizontal, -1)
     p2, v2, c2, eq = error_sums(q - qref, v - vref, L)
     assert (pos, vel, con) == pytest.approx((p2, v2, c2), rel=1e-12)
     assert jmax == np.abs(eq).max()
     assert root == pytest.approx(math.hypot(*(q - qref)[js.root_horizontal]), rel=1e-12)
+    if L.root_quat >= 0:  # a free root's orientation error joins the concerned sum: |mju_subQuat|²
+        a = L.root_quat
+        qref[a:a + 4] /= np.linalg.norm(qref[a:a + 4])
+        rot = np.zeros(3)
+        mujoco.mju_subQuat(rot, q[a:a + 4], qref[a:a + 4])
+        with_root = tracking_sums(q, v, qref, vref, L.tracked_q, L.tracked_v, L.concerned_q, js.root_horizontal, a)
+        assert with_root[2] == pytest.approx(error_sums(q - qref, v - vref, L)[2] + rot @ rot, rel=1e-12)
+        assert rot @ rot > 1e-4
     q[L.tracked_q[0]] = np.nan
     assert math.isnan(tracking_sums(q, v, qref, vref, L.tracked_q, L.tracked_v, L.concerned_q,
-                                    js.root_horizontal)[3])
+                                    js.root_horizontal, -1)[3])
+
+
+def test_quaternion_error_is_mujocos_subquat():
+    rng = np.random.default_rng(0)
+    quats = rng.normal(size=(200, 4))
+    quats /= np.linalg.norm(quats, axis=1, keepdims=True)
+    pairs = [(a, b) for a, b in zip(quats[:100], quats[100:])]
+    pairs += [(a, -a) for a in quats[:5]] + [(a, a) for a in quats[:5]]  # same rotation both signs: 0
+    pairs += [(np.array([0.0, 1.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0, 0.0]))]  # π about x
+    pairs += [(np.array([-0.1, 0.995, 0.0, 0.0]) / np.linalg.norm([-0.1, 0.995]), np.array([1.0, 0, 0, 0]))]  # > π
+    rot = np.zeros(3)
+    for a, b in pairs:
+        mujoco.mju_subQuat(rot, a, b)
+        assert quat_error_sq(np.r_[7.0, a], np.r_[-7.0, b], 1) == pytest.approx(rot @ rot, rel=1e-12, abs=1e-24)
+
+
+@pytest.mark.parametrize("fixture", ["walk_ms", "walk_myo"])
+def test_after_physics_is_the_separate_kernels_in_one_call(fixture, request):
+    u, rng = _random_state(request.getfixturevalue(fixture), 4)
+    L, js, norm, d = u.tracking_layout, u.joints, u.obs_normaliser, u.data
+    qref, vref = d.qpos + rng.normal(0, 0.05, u.model.nq), d.qvel + rng.normal(0, 0.5, u.model.nv)
+    tq, tv = u.reference.qpos(0.3), u.reference.qvel(0.3)
+    counts = np.zeros(3, np.int32)
+    angle = 2 * math.pi * 0.3
+
+    def call(bad_before, max_qvel_sq):
+        return after_physics(counts, bad_before, max_qvel_sq, d.qacc, L.tracked_q, L.tracked_v, L.concerned_q,
+                             L.root_quat, qref, vref, norm.buffer, math.sin(angle), math.cos(angle), d.qpos,
+                             d.qvel, d.actuator_force, d.actuator_length, d.actuator_velocity, d.act, tq, tv,
+                             *norm.kernel_constants)
+
+    diverged, bad, *sums, clipped = call(0, 1e12)
+    assert (diverged, bad) == (False, 0)
+    expected = tracking_sums(d.qpos, d.qvel, qref, vref, L.tracked_q, L.tracked_v, L.concerned_q,
+                             js.root_horizontal, L.root_quat)
+    assert tuple(sums) == expected
+    written = norm.buffer.copy()
+    _, n = norm.fill(d, 0.3, tq, tv)
+    assert clipped == n and np.array_equal(written, norm.buffer)
+    counts[1] = 2  # a bad-state warning since the last step: diverged, no sums, the observation repaired
+    diverged, bad, *sums, _ = call(0, 1e12)
+    assert (diverged, bad, sums) == (True, 2, [0.0] * 5)
+    assert call(2, 1e12)[0] is False  # the same total as before the step: no new warning
+    assert call(2, 0.99 * float(d.qvel @ d.qvel))[0] is True  # |q̇|² above the bound
+    d.qvel[0] = np.nan
+    diverged, *_ = call(2, 1e12)
+    assert diverged and np.isfinite(norm.buffer).all()  # NaN repaired
 
 
 def test_clip_excitation():
-    out = np.full(5, 7.0)
+    ctrl = np.full(7, 7.0)
+    rows = np.array([6, 0, 2, 3, 5])  # the muscles' actuator rows, in action order
     a = np.array([-0.5, 0.25, 1.5, 1.0, 0.0], np.float32)
-    assert clip_excitation(a, out) == (2, -1)
-    assert out.tolist() == [0.0, 0.25, 1.0, 1.0, 0.0]
-    before = out.copy()
+    assert clip_excitation(a, ctrl, rows) == (2, -1)
+    assert ctrl.tolist() == [0.25, 7.0, 1.0, 1.0, 7.0, 0.0, 0.0]  # rows 1 and 4 (not muscles) untouched
+    before = ctrl.copy()
     a[3] = np.nan
-    assert clip_excitation(a, out) == (0, 3)
-    np.testing.assert_array_equal(out, before)  # a NaN action writes nothing
+    assert clip_excitation(a, ctrl, rows) == (0, 3)
+    np.testing.assert_array_equal(ctrl, before)  # a NaN action writes nothing
 
 
 def test_state_is_sane():

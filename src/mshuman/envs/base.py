@@ -29,8 +29,8 @@ import numpy as np
 from mshuman.envs.assist import RootHarness
 from mshuman.envs.config import WalkConfig, make_config
 from mshuman.envs.observation import ObservationNormaliser
-from mshuman.envs.kernels import clip_excitation, state_is_sane, tracking_sums
-from mshuman.envs.task_core import TrackingLayout, fell_test, summary_errors
+from mshuman.envs.kernels import after_physics, clip_excitation, tracking_sums
+from mshuman.envs.task_core import TrackingLayout, fell_test, index_array, summary_errors
 from mshuman.errors import MshumanError
 from mshuman.models.loading import LoadedModel, compile_spec, load_model
 from mshuman.models.muscle import MuscleParams
@@ -39,8 +39,9 @@ from mshuman.models.tree import arm_bodies, joint_couplings
 
 _FREE, _BALL = int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL)
 _SLIDE, _HINGE = int(mujoco.mjtJoint.mjJNT_SLIDE), int(mujoco.mjtJoint.mjJNT_HINGE)
-_BAD_STATE_WARNINGS = (int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQVEL),
-                       int(mujoco.mjtWarning.mjWARN_BADQACC))
+# MuJoCo's bad-state warnings (BADQPOS, BADQVEL, BADQACC: consecutive in mjtWarning), as a slice of the counters
+_BAD_STATE_WARNINGS = slice(int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQACC) + 1)
+assert _BAD_STATE_WARNINGS.stop - _BAD_STATE_WARNINGS.start == 3 and int(mujoco.mjtWarning.mjWARN_BADQVEL) == _BAD_STATE_WARNINGS.start + 1
 _INTEGRATION = mujoco.mjtState.mjSTATE_INTEGRATION
 LOCK_PREFIX = "mshuman_lock_"
 MUJOCO_LOGGER = logging.getLogger("mshuman.mujoco")
@@ -240,11 +241,9 @@ class MuscleEnv(gym.Env):
     # here (tests/envs/test_walk.py checks that every entry exists).
     STEP_PHASES = (
         ("", "_reference_at", "reference_query"),
-        ("obs_normaliser", "fill", "observation"),
-        ("", "tracking_errors", "reward"),
         ("", "_reward", "reward"),
         ("", "_set_action", "action"),
-        ("", "_diverged", "divergence_check"),
+        ("", "_read_state", "state_readout"),
     )
 
     metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 50}
@@ -294,7 +293,7 @@ class MuscleEnv(gym.Env):
         self.muscles = MuscleParams.from_model(m, self.muscle_ids)
         consecutive = np.array_equal(self.muscle_ids, np.arange(self.n_muscles))
         self._ctrl_rows = slice(0, self.n_muscles) if consecutive else self.muscle_ids
-        self._u = np.zeros(self.n_muscles)
+        self._ctrl_index = index_array(self.muscle_ids)
 
         # joint groups and locks (locked at the reference cycle's mean)
         samples = self.reference.qpos(np.linspace(0.0, self.reference.period, 50, endpoint=False))
@@ -307,7 +306,6 @@ class MuscleEnv(gym.Env):
         self.data.qpos[:] = samples[0]
         mujoco.mj_kinematics(m, self.data)
         root_body = int(m.jnt_bodyid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, self.profile.root_joints[0])])
-        self._quat_err = np.zeros(3)
         js = self.joints
         concerned = np.concatenate([js.root_pos, js.root_rot, js.sagittal]).astype(int)
         self.tracking_layout = TrackingLayout(  # the coordinates the task compares (mshuman.envs.task_core)
@@ -334,6 +332,13 @@ class MuscleEnv(gym.Env):
         self._ref_now = self._ref_next = (samples[0], np.zeros(m.nv))
         self._recorder = None
         self._clean_state: np.ndarray | None = None
+        # what the step reads and writes, held as views of MjData's arrays (each attribute access would make a
+        # new array object: some µs per step, with the caches as mj_step leaves them)
+        d, js = self.data, self.joints
+        self._ctrl, self._bad_counts = d.ctrl, d.warning.number[_BAD_STATE_WARNINGS]
+        self._state_views = (d.qpos, d.qvel, d.actuator_force, d.actuator_length, d.actuator_velocity, d.act)
+        self._tracking_args = (d.qacc, self.tracking_layout.tracked_q, self.tracking_layout.tracked_v,
+                               self.tracking_layout.concerned_q, self.tracking_layout.root_quat)
 
     # ---- hooks for tasks ---------------------------------------------------------------------------
     def _setup_task(self) -> None:
@@ -366,17 +371,16 @@ class MuscleEnv(gym.Env):
         (default: the reference at the current time)."""
         if qref is None:
             qref, vref = self._ref_now
-        js, q, layout = self.joints, self.data.qpos, self.tracking_layout
-        pos_sq, vel_sq, concerned_sq, joint_max, root_offset = tracking_sums(
-            q, self.data.qvel, qref, vref, layout.tracked_q, layout.tracked_v, layout.concerned_q,
-            js.root_horizontal)  # quaternion columns are not among the compared ones
-        if js.root_quat >= 0:  # free root: orientation error as a rotation vector
-            a = js.root_quat
-            mujoco.mju_subQuat(self._quat_err, q[a:a + 4], qref[a:a + 4])
-            concerned_sq += float(self._quat_err @ self._quat_err)
-        out = summary_errors(pos_sq, vel_sq, concerned_sq, q, qref, layout)
-        out["pelvis_height"], out["reference_pelvis_height"] = (float(out["pelvis_height"]),
-                                                                 float(out["reference_pelvis_height"]))
+        layout = self.tracking_layout
+        sums = tracking_sums(self.data.qpos, self.data.qvel, qref, vref, layout.tracked_q, layout.tracked_v,
+                             layout.concerned_q, self.joints.root_horizontal, layout.root_quat)
+        return self._error_summary(*sums, qref)
+
+    def _error_summary(self, pos_sq, vel_sq, concerned_sq, joint_max, root_offset, qref) -> dict:
+        """The step's ``tracking_error`` dict from the kernels' sums (free root orientation included)."""
+        rv = self.tracking_layout.root_vertical
+        out = summary_errors(pos_sq, vel_sq, concerned_sq, self._state_views[0].item(rv), qref.item(rv),
+                             self.tracking_layout)
         out["joint_max"] = joint_max
         out["root_offset"] = root_offset
         return out
@@ -502,24 +506,27 @@ class MuscleEnv(gym.Env):
                                      f"one excitation in [0, 1] per muscle (env.unwrapped.muscle_names)")
         if a.dtype.kind != "f":
             a = a.astype(np.float64)
-        changed, first_nan = clip_excitation(a, self._u)
+        changed, first_nan = clip_excitation(a, self._ctrl, self._ctrl_index)
         if first_nan >= 0:
             bad = np.flatnonzero(np.isnan(a))
             names = ", ".join(self.muscle_names[i] for i in bad[:5]) + (" ..." if len(bad) > 5 else "")
             raise InvalidActionError(f"action contains NaN for {len(bad)} muscle(s) ({names}); excitations must be "
                                      "numbers in [0, 1] (check the policy's output)")
-        self.data.ctrl[self._ctrl_rows] = self._u
         return int(changed)
 
-    def _diverged(self) -> bool:
-        d = self.data
-        n = d.warning.number
-        i, j, k = _BAD_STATE_WARNINGS
-        bad = int(n[i] + n[j] + n[k])
-        if bad != self._bad_warnings:
-            self._bad_warnings = bad
-            return True
-        return not state_is_sane(d.qvel, d.qacc, self._max_qvel_sq)  # |q̇|² bounds max |q̇|; NaN/inf fail
+    def _read_state(self, qref: np.ndarray, vref: np.ndarray, phase: float) -> tuple[bool, tuple, int]:
+        """After ``mj_step``: the divergence test (MuJoCo's bad-state warning counters moved, or the state failed
+        :func:`~mshuman.envs.kernels.state_is_sane`: |q̇|² above the bound, a non-finite q̈), the tracking sums
+        against ``qref``/``vref`` and the next observation (repaired when diverged), in one compiled call
+        (:func:`mshuman.envs.kernels.after_physics`). Returns (diverged, the five sums of
+        :func:`~mshuman.envs.kernels.tracking_sums`, observation entries clipped)."""
+        ob = self.obs_normaliser
+        ob.write_task(self._task_observation())
+        angle = 2.0 * math.pi * phase
+        diverged, self._bad_warnings, *sums, clipped = after_physics(
+            self._bad_counts, self._bad_warnings, self._max_qvel_sq, *self._tracking_args, qref, vref, ob.buffer,
+            math.sin(angle), math.cos(angle), *self._state_views, *self._ref_next, *ob.kernel_constants)
+        return diverged, sums, clipped
 
     def step(self, action):
         clipped_actions = self._set_action(action)
@@ -532,26 +539,24 @@ class MuscleEnv(gym.Env):
         else:
             mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
         self._steps += 1
-        self._t = self._t0 + self._steps * self.control_dt
-        diverged = self._diverged()
+        t = self._t = self._t0 + self._steps * self.control_dt
+        qref, vref = self._ref_now = self._ref_next
+        self._ref_next = self._reference_at(self._steps + 1)
+        phase = float(self.reference.phase(t))
+        diverged, sums, clipped_obs = self._read_state(qref, vref, phase)
         if diverged:
             reward, terms, diagnostics, errors = 0.0, self._zero_terms(), {}, {}
             fell = False
         else:
-            qref, vref = self._ref_next
-            errors = self.tracking_errors(qref, vref)
+            errors = self._error_summary(*sums, qref)
             reward, terms, diagnostics = self._reward(qref, vref, errors)
             fell = bool(fell_test(errors, self.config.termination))
-        self._ref_now = self._ref_next
-        self._ref_next = self._reference_at(self._steps + 1)
-        phase = float(self.reference.phase(self._t))
-        obs, clipped_obs = self.obs_normaliser.fill(self.data, phase, *self._ref_next, self._task_observation(),
-                                                    repair=diverged)
+        obs = self.obs_normaliser.publish()
         terminated = diverged or fell
         truncated = not terminated and self._steps >= self.max_steps
         info = {"reward_terms": terms, "reward_diagnostics": diagnostics, "tracking_error": errors,
                 "diverged": diverged, "fell": fell, "clipped_actions": clipped_actions,
-                "clipped_observations": clipped_obs, "phase": phase, "time": self._t}
+                "clipped_observations": clipped_obs, "phase": phase, "time": t}
         if self.assist.enabled:
             info["root_assist"] = self.assist.step_info()
         self._task_info(info)

@@ -219,7 +219,8 @@ class WalkTerms:
             a = self.root_quat
             rot = _sub_quat(qpos[:, a:a + 4], qref[:, a:a + 4])
             concerned_sq = concerned_sq + (rot * rot).sum(1)
-        return summary_errors(pos_sq, vel_sq, concerned_sq, qpos, qref, self.tracking)
+        rv = self.tracking.root_vertical
+        return summary_errors(pos_sq, vel_sq, concerned_sq, qpos[:, rv], qref[:, rv], self.tracking)
 
     def walk_reward(self, errors: dict) -> tuple[torch.Tensor, dict]:
         """(reward (N,), exponent parts): the batched form of :func:`mshuman.envs.rewards.walk_reward`."""

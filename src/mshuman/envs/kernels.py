@@ -25,9 +25,9 @@ from numba import njit
 
 
 @njit(cache=True, nogil=True)
-def clip_excitation(action, out):
-    """``out[:] = clip(action, 0, 1)`` unless ``action`` holds a NaN. Returns (entries changed by the clip,
-    index of the first NaN or -1); with a NaN ``out`` is left as it was."""
+def clip_excitation(action, ctrl, rows):
+    """``ctrl[rows] = clip(action, 0, 1)`` unless ``action`` holds a NaN. Returns (entries changed by the clip,
+    index of the first NaN or -1); with a NaN ``ctrl`` is left as it was."""
     n = action.size
     for i in range(n):
         if action[i] != action[i]:
@@ -41,7 +41,7 @@ def clip_excitation(action, out):
         elif x > 1.0:
             x = 1.0
             changed += 1
-        out[i] = x
+        ctrl[rows[i]] = x
     return changed, -1
 
 
@@ -58,10 +58,29 @@ def state_is_sane(qvel, qacc, max_qvel_sq):
 
 
 @njit(cache=True, nogil=True)
-def tracking_sums(qpos, qvel, ref_q, ref_v, tracked_q, tracked_v, concerned_q, root_horizontal):
-    """:func:`mshuman.envs.task_core.error_sums` of one state plus what the step reports beside it:
-    (position², velocity², concerned² (without a free root's orientation), max |position error| (NaN if
-    any is), pelvis offset from the reference in the horizontal plane (m))."""
+def quat_error_sq(q, ref_q, a):
+    """``|mju_subQuat(q[a:a+4], ref_q[a:a+4])|²``: the squared angle (rad²) of the rotation from the reference
+    orientation to the current one, the shorter way round. As MuJoCo computes it: the quaternion
+    ``conj(ref) * q``, its angle ``2 atan2(|xyz|, w)``, less 2π beyond π."""
+    aw, ax, ay, az = q[a], q[a + 1], q[a + 2], q[a + 3]
+    bw, bx, by, bz = ref_q[a], -ref_q[a + 1], -ref_q[a + 2], -ref_q[a + 3]
+    x = bw * ax + bx * aw + by * az - bz * ay
+    y = bw * ay - bx * az + by * aw + bz * ax
+    z = bw * az + bx * ay - by * ax + bz * aw
+    w = bw * aw - bx * ax - by * ay - bz * az
+    s = math.sqrt(x * x + y * y + z * z)
+    angle = 2.0 * math.atan2(s, w) if s >= 1e-15 else 0.0  # mju_normalize3's mjMINVAL: no axis, no angle
+    if angle > math.pi:
+        angle -= 2.0 * math.pi
+    return angle * angle
+
+
+@njit(cache=True, nogil=True)
+def tracking_sums(qpos, qvel, ref_q, ref_v, tracked_q, tracked_v, concerned_q, root_horizontal, root_quat):
+    """:func:`mshuman.envs.task_core.error_sums` of one state, plus a free root's orientation error
+    (:func:`quat_error_sq`, at qpos address ``root_quat``; -1: none) in the concerned sum, plus what the step
+    reports beside them: (position², velocity², concerned², max |position error| (NaN if any is), pelvis offset
+    from the reference in the horizontal plane (m))."""
     pos = 0.0
     jmax = 0.0
     nan = False
@@ -84,6 +103,8 @@ def tracking_sums(qpos, qvel, ref_q, ref_v, tracked_q, tracked_v, concerned_q, r
         i = concerned_q[k]
         e = qpos[i] - ref_q[i]
         con += e * e
+    if root_quat >= 0:
+        con += quat_error_sq(qpos, ref_q, root_quat)
     r2 = 0.0
     for k in range(root_horizontal.size):
         i = root_horizontal[k]
@@ -150,4 +171,32 @@ def fill_observation(buf, sin_phase, cos_phase, qpos, qvel, force, length, veloc
     return clipped
 
 
-__all__ = ["clip_excitation", "fill_observation", "state_is_sane", "tracking_sums"]
+@njit(cache=True, nogil=True)
+def after_physics(bad_counts, bad_before, max_qvel_sq, qacc, tracked_q, tracked_v, concerned_q, root_quat, ref_q,
+                  ref_v, buf, sin_phase, cos_phase, qpos, qvel, force, length, velocity, act, next_q, next_v,
+                  qpos_columns, q_offset, q_inv, v_inv, muscle_rows, act_rows, force_scale, length_scale,
+                  length_offset, velocity_scale, root_horizontal, root_inv, clip):
+    """Everything a step reads from the state once ``mj_step`` has run, in one call: the divergence test (the
+    bad-state warning counters ``bad_counts`` summed against their total before the step, ``bad_before``, then
+    :func:`state_is_sane`), unless diverged the tracking sums against ``ref_q``/``ref_v``
+    (:func:`tracking_sums`), and the observation for the next step (:func:`fill_observation`, with ``next_q``/
+    ``next_v`` as targets; repaired when diverged).
+
+    Returns (diverged, bad-state warning total, position², velocity², concerned², max |position error|,
+    pelvis offset, observation entries clipped); the sums are 0 when diverged."""
+    bad = 0
+    for i in range(bad_counts.size):
+        bad += bad_counts[i]
+    diverged = bad != bad_before or not state_is_sane(qvel, qacc, max_qvel_sq)
+    pos = vel = con = jmax = offset = 0.0
+    if not diverged:
+        pos, vel, con, jmax, offset = tracking_sums(qpos, qvel, ref_q, ref_v, tracked_q, tracked_v, concerned_q,
+                                                    root_horizontal, root_quat)
+    clipped = fill_observation(buf, sin_phase, cos_phase, qpos, qvel, force, length, velocity, act, next_q, next_v,
+                               qpos_columns, q_offset, q_inv, v_inv, muscle_rows, act_rows, force_scale,
+                               length_scale, length_offset, velocity_scale, root_horizontal, root_inv, clip, diverged)
+    return diverged, bad, pos, vel, con, jmax, offset, clipped
+
+
+__all__ = ["after_physics", "clip_excitation", "fill_observation", "quat_error_sq", "state_is_sane",
+           "tracking_sums"]

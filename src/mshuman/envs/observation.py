@@ -133,6 +133,10 @@ class ObservationNormaliser:
         self.buffer = np.zeros(self.size)
         self.last = np.zeros(self.size, dtype=np.float32)
         self._views = {name: self.buffer[s] for name, s in self.layout.items()}
+        # the map's constants in the order of the kernels' (kernels.fill_observation) trailing arguments
+        self.kernel_constants = (self.qpos_columns, self._q_offset, self._q_inv, self._v_inv, self._muscle_index,
+                                 self._act_index, self._force_scale, self._length_scale, self._length_offset,
+                                 self._velocity_scale, self.root_horizontal, self._root_inv, self.clip)
         # the same constants, public, for the batched backend (mshuman.envs.task_core.ObservationMap)
         self.map = ObservationMap(
             qpos_columns=self.qpos_columns, root_horizontal=self.root_horizontal, q_offset=self._q_offset,
@@ -145,20 +149,28 @@ class ObservationNormaliser:
         """The normalised observation (float32, a new array) and how many entries were clipped to ±10.
 
         ``repair`` replaces non-finite values by 0 (used after a divergence, so the last observation stays
-        usable by a learner).
+        usable by a learner). The env's step writes the same observation with
+        :func:`mshuman.envs.kernels.after_physics` (:attr:`kernel_constants`, :meth:`write_task`,
+        :meth:`publish`).
         """
+        self.write_task(task)
+        angle = 2.0 * math.pi * phase
+        clipped = fill_observation(
+            self.buffer, math.sin(angle), math.cos(angle), data.qpos, data.qvel, data.actuator_force,
+            data.actuator_length, data.actuator_velocity, data.act, target_qpos, target_qvel, *self.kernel_constants,
+            repair)
+        return self.publish(), clipped
+
+    def write_task(self, task: dict[str, np.ndarray] | None) -> None:
+        """Write the task entries (raw values, scaled here) into the buffer; the kernel clips them with the rest."""
         if task:
             for name, value in task.items():
                 np.multiply(value, self._task_inv[name], out=self._views[name])
-        angle = 2.0 * math.pi * phase
-        buf = self.buffer
-        clipped = fill_observation(
-            buf, math.sin(angle), math.cos(angle), data.qpos, data.qvel, data.actuator_force, data.actuator_length,
-            data.actuator_velocity, data.act, target_qpos, target_qvel, self.qpos_columns, self._q_offset,
-            self._q_inv, self._v_inv, self._muscle_index, self._act_index, self._force_scale, self._length_scale,
-            self._length_offset, self._velocity_scale, self.root_horizontal, self._root_inv, self.clip, repair)
-        self.last = buf.astype(np.float32)
-        return self.last, clipped
+
+    def publish(self) -> np.ndarray:
+        """The buffer as the step's observation: a new float32 array, kept as :attr:`last`."""
+        self.last = self.buffer.astype(np.float32)
+        return self.last
 
     def as_dict(self, obs: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Named parts of an observation (default: the last one), as copies."""

@@ -46,16 +46,17 @@ def error_sums(dq, dv, layout: TrackingLayout):
     return (eq * eq).sum(-1), (ev * ev).sum(-1), (ec * ec).sum(-1), eq
 
 
-def summary_errors(pos_sq, vel_sq, concerned_sq, q, q_ref, layout: TrackingLayout) -> dict:
-    """The errors a step reports and the termination reads: sums, RMS values and pelvis heights."""
+def summary_errors(pos_sq, vel_sq, concerned_sq, root_z, ref_root_z, layout: TrackingLayout) -> dict:
+    """The errors a step reports and the termination reads: sums, RMS values and pelvis heights, from the sums
+    and the root's vertical coordinate (``q[..., layout.root_vertical]``) of the state and the reference."""
     n_q, n_v = max(len(layout.tracked_q), 1), max(len(layout.tracked_v), 1)
     return {
         "position_sq": pos_sq, "velocity_sq": vel_sq, "concerned_sq": concerned_sq,
         "joint_rms": (pos_sq / n_q) ** 0.5,
         "velocity_rms": (vel_sq / n_v) ** 0.5,
         "concerned_rms": (concerned_sq / layout.n_concerned) ** 0.5,
-        "pelvis_height": layout.height_offset + q[..., layout.root_vertical],
-        "reference_pelvis_height": layout.height_offset + q_ref[..., layout.root_vertical],
+        "pelvis_height": layout.height_offset + root_z,
+        "reference_pelvis_height": layout.height_offset + ref_root_z,
     }
 
 
