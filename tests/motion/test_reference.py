@@ -119,3 +119,27 @@ def test_state_is_qpos_and_qvel_together(small, cyclic):
     assert q1.shape == (small.nq,) and v1.shape == (small.nv,)
     np.testing.assert_array_equal(q1, ref.qpos(0.37))
     np.testing.assert_array_equal(v1, ref.qvel(0.37))
+
+
+@pytest.mark.parametrize("cyclic", [True, False])
+def test_compiled_queries_are_scipys_spline(small, cyclic):
+    """The queries' own evaluation (_spline_state) against the scipy CubicSpline they are built from."""
+    adv = np.zeros(small.nq)
+    adv[0] = 1.2 if cyclic else 0.0
+    ref = ModelReference(small, _table(small), framerate=40.0, cyclic=cyclic, advance=adv)
+    t = np.linspace(-0.3, 2.5 * ref.duration, 97)
+    tl = np.mod(t, ref.period) if cyclic else np.clip(t, 0.0, ref.duration)
+    spline = ref._spline(tl) + (t / ref.period)[:, None] * adv if cyclic else ref._spline(tl)
+    spline[:, 3:7] /= np.linalg.norm(spline[:, 3:7], axis=1, keepdims=True)  # the free root's quaternion
+    derivative = ref._spline.derivative()(tl) + (adv / ref.period if cyclic else 0.0)
+    if not cyclic:
+        derivative[(t < 0) | (t > ref.duration)] = 0.0
+    q, v = ref.state(t)
+    np.testing.assert_allclose(q, spline, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(v[:, [0, 1, 2, 6]], derivative[:, [0, 1, 2, 7]], rtol=0, atol=1e-10)  # x y z, hip
+    raw = ref._spline(tl)[:, 3:7]  # root angular velocity: 2 conj(q) (x) dq/dt with q normalised, vector part
+    n = np.linalg.norm(raw, axis=1)
+    w, x, y, z = (raw / n[:, None]).T
+    a, b, c, d = (derivative[:, 3:7] / n[:, None]).T
+    omega = 2 * np.stack([w * b - x * a - y * d + z * c, w * c + x * d - y * a - z * b, w * d - x * c + y * b - z * a], 1)
+    np.testing.assert_allclose(v[:, 3:6], omega, rtol=0, atol=1e-10)

@@ -12,12 +12,12 @@ Two types:
 
 from __future__ import annotations
 
-import bisect
 import math
 from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
+from numba import njit
 from scipy.interpolate import CubicSpline
 
 from mshuman.errors import MshumanError
@@ -133,6 +133,58 @@ class Reference:
         return ModelReference(model, table, self.framerate, cyclic=self.cyclic, period=self.period, advance=advance)
 
 
+@njit(cache=True, nogil=True)
+def _spline_state(t, breaks, coef, cyclic, period, duration, advance, scalar_q, scalar_v, quat_q, quat_pairs, q, v):
+    """Write q^r and q̇^r at times ``t`` into the rows of ``q`` (n, nq) and ``v`` (n, nv).
+
+    The spline (breaks, coefficients (4, segments, nq), highest power first) is evaluated at the local time
+    (t mod period for a cycle, t clamped to [0, duration] for a clip) with its derivative; a cycle adds
+    ``advance`` per period (t / period of it to q, advance / period to q̇); quaternions are normalised; q̇
+    copies the derivative of hinge/slide/free-translation columns (``scalar_q`` -> ``scalar_v``) and turns
+    each quaternion's derivative into the angular velocity 2 conj(q) ⊗ dq/dt (vector part, q normalised);
+    a clip's q̇ is 0 outside [0, duration]."""
+    nseg, nq = coef.shape[1], coef.shape[2]
+    raw = np.empty(nq)
+    der = np.empty(nq)
+    for n in range(t.size):
+        x = t[n]
+        if cyclic:
+            tl, cycles = x % period, x / period
+        else:
+            tl, cycles = min(max(x, 0.0), duration), 0.0
+        seg = min(max(np.searchsorted(breaks, tl, side="right") - 1, 0), nseg - 1)
+        d = tl - breaks[seg]
+        d2 = d * d
+        d3 = d2 * d
+        for j in range(nq):
+            raw[j] = d3 * coef[0, seg, j] + d2 * coef[1, seg, j] + d * coef[2, seg, j] + coef[3, seg, j]
+            der[j] = 3.0 * d2 * coef[0, seg, j] + 2.0 * d * coef[1, seg, j] + coef[2, seg, j]
+        outside = not cyclic and duration > 0 and (x < 0.0 or x > duration)
+        for j in range(nq):
+            q[n, j] = raw[j] + cycles * advance[j] if cyclic else raw[j]
+            if cyclic:
+                der[j] += advance[j] / period
+            elif outside:
+                der[j] = 0.0
+        for k in range(quat_q.size):
+            c = quat_q[k]
+            norm = math.sqrt(q[n, c] ** 2 + q[n, c + 1] ** 2 + q[n, c + 2] ** 2 + q[n, c + 3] ** 2)
+            for i in range(4):
+                q[n, c + i] /= norm
+        for j in range(v.shape[1]):
+            v[n, j] = 0.0
+        for k in range(scalar_q.size):
+            v[n, scalar_v[k]] = der[scalar_q[k]]
+        for k in range(quat_pairs.shape[0]):
+            qa, va = quat_pairs[k, 0], quat_pairs[k, 1]
+            norm = math.sqrt(raw[qa] ** 2 + raw[qa + 1] ** 2 + raw[qa + 2] ** 2 + raw[qa + 3] ** 2)
+            w0, x0, y0, z0 = raw[qa] / norm, raw[qa + 1] / norm, raw[qa + 2] / norm, raw[qa + 3] / norm
+            a0, b0, c0, d0 = der[qa] / norm, der[qa + 1] / norm, der[qa + 2] / norm, der[qa + 3] / norm
+            v[n, va] = 2.0 * (w0 * b0 - x0 * a0 - y0 * d0 + z0 * c0)
+            v[n, va + 1] = 2.0 * (w0 * c0 + x0 * d0 - y0 * a0 - z0 * b0)
+            v[n, va + 2] = 2.0 * (w0 * d0 - x0 * c0 + y0 * b0 - z0 * a0)
+
+
 def _quat_columns(model: mujoco.MjModel) -> list[int]:
     """qpos addresses of the quaternions of free and ball joints (4 consecutive columns each)."""
     cols = []
@@ -193,12 +245,10 @@ class ModelReference:
             self._spline = CubicSpline(tt, y, axis=0, bc_type="periodic")
         else:
             self._spline = CubicSpline(t, table, axis=0, bc_type="natural")
-        self._d_spline = self._spline.derivative()
-        # the spline's piecewise cubic coefficients, evaluated directly (Horner) in the per-step queries
-        self._breaks = self._spline.x
-        self._coef = np.ascontiguousarray(self._spline.c)  # (4, segments, nq), highest power first
-        self._nseg = self._coef.shape[1]
-        self._breaks_list = self._breaks.tolist()
+        # the spline's piecewise cubic coefficients, evaluated directly by the queries (_spline_state)
+        self._breaks = np.ascontiguousarray(self._spline.x, dtype=float)
+        self._coef = np.ascontiguousarray(self._spline.c, dtype=float)  # (4, segments, nq), highest power first
+        self.advance = np.ascontiguousarray(self.advance)
         # qvel layout: map qpos columns of hinge/slide joints to dof columns
         self._scalar_q, self._scalar_v, self._quat_v = [], [], []
         for j in range(model.njnt):
@@ -212,8 +262,10 @@ class ModelReference:
                 self._quat_v.append((qa + 3, va + 3))
             else:
                 self._quat_v.append((qa, va))
-        self._scalar_q = np.array(self._scalar_q, dtype=int)
-        self._scalar_v = np.array(self._scalar_v, dtype=int)
+        self._scalar_q = np.array(self._scalar_q, dtype=np.int64)
+        self._scalar_v = np.array(self._scalar_v, dtype=np.int64)
+        self._quat_q = np.array(self._quat, dtype=np.int64)
+        self._quat_pairs = np.array(self._quat_v, dtype=np.int64).reshape(-1, 2)  # (qpos, qvel) address pairs
 
     # ---- walking facts -----------------------------------------------------------------------------
     @property
@@ -242,99 +294,21 @@ class ModelReference:
             return np.mod(t, self.period) / self.period
         return np.clip(t / self.duration, 0.0, 1.0)
 
-    def _local(self, t: np.ndarray):
-        if len(t) == 1:  # scalar arithmetic for the per-step query
-            x = float(t[0])
-            if self.cyclic:
-                return np.array([x % self.period]), np.array([x / self.period])
-            return np.array([min(max(x, 0.0), self.duration)]), np.zeros(1)
-        if self.cyclic:
-            return np.mod(t, self.period), t / self.period
-        return np.clip(t, 0.0, self.duration), np.zeros_like(t)
-
-    def _eval(self, tl: np.ndarray, derivative: bool = False) -> np.ndarray:
-        """Spline value (or first derivative) at local times ``tl`` (n,): (n, nq)."""
-        if len(tl) == 1:  # the per-step query: scalar arithmetic and one (4,) x (4, nq) product
-            x = float(tl[0])
-            seg = min(max(bisect.bisect_right(self._breaks_list, x) - 1, 0), self._nseg - 1)
-            d = x - self._breaks_list[seg]
-            powers = np.array((3.0 * d * d, 2.0 * d, 1.0, 0.0) if derivative else (d * d * d, d * d, d, 1.0))
-            return (powers @ self._coef[:, seg, :])[None, :]
-        seg = np.searchsorted(self._breaks, tl, side="right") - 1
-        seg = np.minimum(np.maximum(seg, 0), self._nseg - 1)
-        dt = tl - self._breaks[seg]
-        one, zero = np.ones_like(dt), np.zeros_like(dt)
-        if derivative:
-            powers = np.stack([3.0 * dt * dt, 2.0 * dt, one, zero], axis=1)
-        else:
-            powers = np.stack([dt * dt * dt, dt * dt, dt, one], axis=1)
-        return np.einsum("nk,knj->nj", powers, self._coef[:, seg, :])
-
     # ---- queries -----------------------------------------------------------------------------------
-    def qpos(self, t) -> np.ndarray:
-        """q^r(t): (nq,) for scalar t, (len(t), nq) for an array."""
-        t_arr = np.atleast_1d(np.asarray(t, dtype=float))
-        tl, cycles = self._local(t_arr)
-        q = self._positions(t_arr, cycles, self._eval(tl))
-        return q[0] if np.ndim(t) == 0 else q
-
     def state(self, t) -> tuple[np.ndarray, np.ndarray]:
-        """(q^r(t), q̇^r(t)) as :meth:`qpos` and :meth:`qvel` give them, from one spline evaluation of the
-        positions (the episode start's reference table)."""
-        t_arr = np.atleast_1d(np.asarray(t, dtype=float))
-        tl, cycles = self._local(t_arr)
-        raw = self._eval(tl)
-        q = self._positions(t_arr, cycles, raw.copy() if self._quat_v else raw)
-        v = self._velocities(t_arr, tl, raw)
+        """(q^r(t), q̇^r(t)): (nq,), (nv,) for scalar t, (len(t), nq), (len(t), nv) for an array; one compiled
+        pass over the times (:func:`_spline_state`), so a table of 64 control times (an episode start) costs
+        about as much as one query."""
+        t_arr = np.atleast_1d(np.asarray(t, dtype=float)).ravel()
+        q, v = np.empty((len(t_arr), self.nq)), np.empty((len(t_arr), self.nv))
+        _spline_state(t_arr, self._breaks, self._coef, self.cyclic, self.period, self.duration, self.advance,
+                      self._scalar_q, self._scalar_v, self._quat_q, self._quat_pairs, q, v)
         return (q[0], v[0]) if np.ndim(t) == 0 else (q, v)
 
-    def _positions(self, t_arr: np.ndarray, cycles: np.ndarray, q: np.ndarray) -> np.ndarray:
-        """Spline values ``q`` (changed in place) -> q^r: the cycles' advance added, quaternions normalised."""
-        if self.cyclic:
-            q += cycles[:, None] * self.advance[None, :]
-        if len(t_arr) == 1:
-            for c in self._quat:
-                q[0, c:c + 4] /= math.sqrt(q[0, c:c + 4] @ q[0, c:c + 4])
-        else:
-            for c in self._quat:
-                q[:, c:c + 4] /= np.linalg.norm(q[:, c:c + 4], axis=1, keepdims=True)
-        return q
+    def qpos(self, t) -> np.ndarray:
+        """q^r(t): (nq,) for scalar t, (len(t), nq) for an array."""
+        return self.state(t)[0]
 
     def qvel(self, t) -> np.ndarray:
         """q̇^r(t) in qvel layout, from the spline derivative: (nv,) or (len(t), nv)."""
-        t_arr = np.atleast_1d(np.asarray(t, dtype=float))
-        tl, _ = self._local(t_arr)
-        v = self._velocities(t_arr, tl, self._eval(tl) if self._quat_v else None)
-        return v[0] if np.ndim(t) == 0 else v
-
-    def _velocities(self, t_arr: np.ndarray, tl: np.ndarray, q: np.ndarray | None) -> np.ndarray:
-        """q̇^r at local times ``tl`` (rows (len(t), nv)); ``q``: the spline values there (read for the
-        quaternion joints' angular velocity, None without such joints)."""
-        dq = self._eval(tl, derivative=True)
-        if self.cyclic:
-            dq += self.advance[None, :] / self.period
-        elif self.duration > 0 and (t_arr.min() < 0 or t_arr.max() > self.duration):
-            dq[(t_arr < 0) | (t_arr > self.duration)] = 0.0
-        v = np.zeros((len(t_arr), self.nv))
-        v[:, self._scalar_v] = dq[:, self._scalar_q]
-        if self._quat_v and len(t_arr) == 1:
-            q = q[0]
-            for qa, va in self._quat_v:
-                w0, x0, y0, z0 = q[qa:qa + 4].tolist()
-                a0, b0, c0, d0 = dq[0, qa:qa + 4].tolist()
-                n2 = w0 * w0 + x0 * x0 + y0 * y0 + z0 * z0  # conj(q) (x) dq / |q|^2, vector part
-                v[0, va] = 2 * (w0 * b0 - x0 * a0 - y0 * d0 + z0 * c0) / n2
-                v[0, va + 1] = 2 * (w0 * c0 + x0 * d0 - y0 * a0 - z0 * b0) / n2
-                v[0, va + 2] = 2 * (w0 * d0 - x0 * c0 + y0 * b0 - z0 * a0) / n2
-        elif self._quat_v:
-            for qa, va in self._quat_v:
-                quat = q[:, qa:qa + 4]
-                norm = np.linalg.norm(quat, axis=1, keepdims=True)
-                qu, dqu = quat / norm, dq[:, qa:qa + 4] / norm
-                # local angular velocity: w = 2 * conj(q) (x) dq/dt, vector part
-                w0, x0, y0, z0 = qu.T
-                a0, b0, c0, d0 = dqu.T
-                v[:, va] = 2 * (w0 * b0 - x0 * a0 - y0 * d0 + z0 * c0)
-                v[:, va + 1] = 2 * (w0 * c0 + x0 * d0 - y0 * a0 - z0 * b0)
-                v[:, va + 2] = 2 * (w0 * d0 - x0 * c0 + y0 * b0 - z0 * a0)
-        return v
+        return self.state(t)[1]
