@@ -29,6 +29,8 @@ ROWS = [  # (model, n_envs, n_workers, overlap_updates, update_threads)
     ("ms-human-700", 32, 2, False, 0),
     ("ms-human-700", 32, 2, True, 0),
     ("ms-human-700", 32, 2, True, 1),
+    ("ms-human-700-locomotion", 16, 1, True, 1),  # fewer envs per worker: their MjData stay in cache
+    ("ms-human-700-locomotion", 32, 1, True, 1),
 ]
 
 

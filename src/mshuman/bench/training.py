@@ -94,7 +94,7 @@ def sac_training_rate(model_name: str | None, frame_skip: int = 10, net_arch=(51
 
 def recipe_training_rate(model_name: str | None, n_envs: int = 16, n_workers: int = 2, env_steps_per_update: int = 64,
                          steps: int = 4000, method: str = "e2e", vec_env: str = "workers", overlap_updates: bool = False,
-                         update_threads: int | None = 0, single_steps: int = 2000) -> dict:
+                         update_threads: int | None = 0, single_steps: int = 2000, single_rounds: int = 2) -> dict:
     """Env steps/s of a real ``mshuman train`` stage (the ``quick`` preset's recipe: ``n_envs`` envs on
     ``n_workers`` worker processes, VecNormalize, one gradient step per ``env_steps_per_update`` env steps),
     beside one env's own rate in the same call: ``training_to_envs_ratio`` = training rate / (``n_workers`` ×
@@ -106,7 +106,9 @@ def recipe_training_rate(model_name: str | None, n_envs: int = 16, n_workers: in
     updates in turn, so the rate is bounded by ``serial_bound`` = 1 / (1 / (``n_workers`` × single) + update
     time per env step), with the update time of the same run; ``sampling_efficiency`` = rate / that bound is
     what the workers and the per-step work between updates lose. The single env's rate is measured on
-    random excitations, the run's on its policy's states; ``run_physics_env_steps_per_s`` = ``n_workers`` ×
+    random excitations, the run's on its policy's states, as the median of ``single_rounds`` measurements
+    before the run and as many after it (``single_env_rounds``: this VM's speed drifts by up to 2× within
+    minutes, and one measurement made the ratio scatter by ±0.15); ``run_physics_env_steps_per_s`` = ``n_workers`` ×
     env steps / the run's own summed env step time (``time_split_s["simulation_s"]``, resets excluded) is the
     physics bound on the very transitions of the run, and ``training_to_run_physics_ratio`` the rate against it.
 
@@ -129,10 +131,15 @@ def recipe_training_rate(model_name: str | None, n_envs: int = 16, n_workers: in
         "eval.freq": 10 ** 9, "eval.episodes": 1, "checkpoint_freq": 10 ** 9, "record.steps": 200,
         "overlap_updates": bool(overlap_updates), "update_threads": update_threads,
         **({"model": model_name} if model_name else {})})
-    single = compare_step_rates("mshuman/Walk-v0", steps=int(single_steps), model=model_name,
-                                **cfg.env_kwargs)["env_steps_per_s"]
+    def single_rates():
+        return [compare_step_rates("mshuman/Walk-v0", steps=int(single_steps), model=model_name, seed=r,
+                                   **cfg.env_kwargs)["env_steps_per_s"] for r in range(int(single_rounds))]
+
+    rounds = single_rates()
     with tempfile.TemporaryDirectory(prefix="mshuman-bench-") as d:
         metrics = train(cfg, f"{d}/run", progress=False)
+    rounds += single_rates()
+    single = float(np.median(rounds))
     stage = next(iter(metrics["stages"].values()))
     rate = stage["training_env_steps_per_s"]
     update_per_step = stage["update_time_s"] / stage["session_env_steps"]
@@ -142,7 +149,7 @@ def recipe_training_rate(model_name: str | None, n_envs: int = 16, n_workers: in
     return {"method": method, "vec_env": vec_env, "n_envs": n_envs, "n_workers": n_workers,
             "env_steps_per_update": env_steps_per_update, "overlap_updates": bool(overlap_updates),
             "update_threads": cfg.update_thread_count(), "env_steps": stage["env_steps"],
-            "training_env_steps_per_s": rate, "single_env_steps_per_s": single,
+            "training_env_steps_per_s": rate, "single_env_steps_per_s": single, "single_env_rounds": rounds,
             "update_s_per_env_step": update_per_step, "serial_bound_env_steps_per_s": bound,
             "sampling_efficiency": rate / bound, "training_to_envs_ratio": rate / (n_workers * single),
             "run_physics_env_steps_per_s": physics, "training_to_run_physics_ratio": rate / physics if physics else None}

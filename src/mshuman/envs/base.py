@@ -5,11 +5,12 @@ walking reference, and does everything the tasks share: actions (muscle excitati
 observation (:mod:`mshuman.envs.observation`), tracking errors, termination, divergence handling and
 rendering. A task subclass sets its variant and config class and writes its reward (:mod:`mshuman.envs.rewards`).
 
-Everything the step loop needs (index arrays, normalisation constants, buffers) is prepared once in
-``__init__``; a step sets the controls, calls ``mj_step`` once with ``nstep = frame_skip``, checks divergence
-(MuJoCo's bad-state warning counters and one finiteness test), queries the reference once (q^r and q̇^r at
-the next control time, cached for the next reward; evaluated in vectorised chunks of 64 control times) and
-fills the observation buffer.
+Everything the step loop needs (index arrays, normalisation constants, buffers, views of MjData's arrays) is
+prepared once in ``__init__``; a step sets the controls, calls ``mj_step`` once with ``nstep = frame_skip``,
+takes the reference's next row (q^r and q̇^r at the next control time; evaluated in tables of 64 control
+times), and then, in one compiled call (:func:`mshuman.envs.kernels.after_physics`), checks divergence
+(MuJoCo's bad-state warning counters and one finiteness test), sums the tracking errors and fills the
+observation buffer; the reward and the info dict are built from those sums.
 """
 
 from __future__ import annotations

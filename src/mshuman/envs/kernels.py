@@ -1,13 +1,16 @@
 """The per-step arithmetic of one CPU env, compiled (Numba): excitation clipping, the divergence test, the
-tracking-error sums and the observation fill.
+tracking-error sums and the observation fill, the last three in one call after ``mj_step``
+(:func:`after_physics`).
 
-On the 100-muscle legs model ``mj_step`` takes about 0.9 ms per control step, and the same work written as
-NumPy calls (some forty of them, ~1 µs each, plus the caches they cool for MuJoCo) cost 0.11 ms more: the
-env ran at 0.81-0.86 of raw ``mj_step`` (0.90-0.94 compiled; benchmarks/README.md). One compiled call per
-part costs 1-3 µs. The formulas are the
-ones of :mod:`mshuman.envs.task_core` and :class:`~mshuman.envs.observation.ObservationNormaliser`, which
-document them; the batched torch backend computes the same with array operations, and the tests compare
-these kernels with those array formulas (tests/envs/test_kernels.py).
+On the 100-muscle legs model ``mj_step`` takes about 0.9 ms per control step. The same work written as NumPy
+calls (some forty of them, ~1 µs each in a hot loop) ran the env at 0.81-0.86 of raw ``mj_step``; one
+compiled call per part at 0.86-0.91 (median 0.88), all three in one call at 0.905-0.93 (median 0.92; 8
+rounds each, one session on 2 idle cores, benchmarks/README.md). Between ``mj_step`` calls, whose data evicts the interpreter's, a call
+costs 5-10× its hot-loop time, and each argument a Numba call checks adds to it: hence one call with
+MjData's arrays held as views. The formulas are the ones of :mod:`mshuman.envs.task_core` and
+:class:`~mshuman.envs.observation.ObservationNormaliser`, which document them; the batched torch backend
+computes the same with array operations, and the tests compare these kernels with those array formulas and
+with MuJoCo's ``mju_subQuat`` (tests/envs/test_kernels.py).
 
 Every kernel takes plain float64/int64 arrays (MjData's fields as they are) and writes into buffers the
 caller owns; none allocates. Elementwise products keep NumPy's operation order (no fused multiply-add,
@@ -15,6 +18,7 @@ caller owns; none allocates. Elementwise products keep NumPy's operation order (
 so they differ from NumPy's pairwise sums in the last bits only. ``cache=True`` compiles once per machine
 (Numba's cache beside this file, or ``NUMBA_CACHE_DIR``); a process then loads them in milliseconds.
 Importing Numba adds about 0.1 GB to each process (a training worker: 0.48 → 0.58 GB, measured).
+Written by hand: NumPy has no fused form of these few-element loops, and MuJoCo none of the task's terms.
 """
 
 from __future__ import annotations
