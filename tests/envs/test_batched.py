@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import torch
 
-from mshuman.envs.batched import BatchedReference, BatchedState, WalkTerms, _sub_quat, import_warp
+from mshuman.envs.batched import BatchedReference, BatchedState, WalkTerms, _sub_quat, check_warp_version, import_warp
 from mshuman.envs.rewards import walk_reward
 from mshuman.errors import MshumanError
 
@@ -115,6 +115,14 @@ def test_walk_terms_fall_divergence_and_repair(walk_ms):
     obs, _ = terms.observation(state, torch.zeros(3), qref, vref, repair=torch.tensor([False, False, True]))
     assert torch.isfinite(obs[2]).all() and obs.abs().max() <= terms.clip
     assert float(obs[2, terms.layout["qvel"]][0]) == 0.0  # the NaN became 0
+
+
+def test_warp_release_must_be_mujocos():
+    check_warp_version("4.2.0", "4.2.0")
+    check_warp_version("4.2.1", "4.2.0")  # patch releases mix
+    check_warp_version(None, "4.2.0")  # no version to compare: left to MuJoCo Warp
+    with pytest.raises(MshumanError, match=r"mujoco-warp 4\.1\.0 does not match mujoco 4\.2\.0.*mujoco-warp==4\.2\.0"):
+        check_warp_version("4.1.0", "4.2.0")
 
 
 def test_import_warp_names_the_extra(monkeypatch):

@@ -62,9 +62,21 @@ def import_warp():
     except ImportError as exc:
         raise MshumanError("the batched backend needs MuJoCo Warp: pip install 'mshuman[gpu]' "
                            f"(mujoco-warp and warp-lang); import failed: {exc}") from exc
+    check_warp_version(getattr(mjw, "__version__", None), mujoco.__version__)
     if hasattr(wp, "LOG_WARNING"):  # no per-module "loaded from cache" lines
         wp.config.log_level = wp.LOG_WARNING
     return wp, mjw
+
+
+def check_warp_version(warp_version: str | None, mujoco_version: str) -> None:
+    """MuJoCo Warp reads the compiled ``MjModel`` field by field, so its release must be MuJoCo's (same major
+    and minor version): mujoco-warp 4.1 on mujoco 4.2 fails deep inside ``put_model`` on a renamed field."""
+    if warp_version is None:
+        return
+    if warp_version.split(".")[:2] != mujoco_version.split(".")[:2]:
+        raise MshumanError(f"mujoco-warp {warp_version} does not match mujoco {mujoco_version}: install the "
+                           f"matching release, pip install 'mujoco-warp=={mujoco_version}' (or 'mshuman[gpu]' "
+                           "in a fresh environment)")
 
 
 @dataclass
