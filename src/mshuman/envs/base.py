@@ -42,7 +42,8 @@ _FREE, _BALL = int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL)
 _SLIDE, _HINGE = int(mujoco.mjtJoint.mjJNT_SLIDE), int(mujoco.mjtJoint.mjJNT_HINGE)
 # MuJoCo's bad-state warnings (BADQPOS, BADQVEL, BADQACC: consecutive in mjtWarning), as a slice of the counters
 _BAD_STATE_WARNINGS = slice(int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQACC) + 1)
-assert _BAD_STATE_WARNINGS.stop - _BAD_STATE_WARNINGS.start == 3 and int(mujoco.mjtWarning.mjWARN_BADQVEL) == _BAD_STATE_WARNINGS.start + 1
+assert (_BAD_STATE_WARNINGS.stop - _BAD_STATE_WARNINGS.start == 3
+        and int(mujoco.mjtWarning.mjWARN_BADQVEL) == _BAD_STATE_WARNINGS.start + 1)
 _INTEGRATION = mujoco.mjtState.mjSTATE_INTEGRATION
 LOCK_PREFIX = "mshuman_lock_"
 MUJOCO_LOGGER = logging.getLogger("mshuman.mujoco")
