@@ -41,6 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--full-steps", type=int, default=6_400, help="env steps of each MS-Human-700 row")
     p.add_argument("--models", nargs="+", default=None, help="only these models' rows")
     p.add_argument("--rows", nargs="+", type=int, default=None, help="only these rows of ROWS (0-based)")
+    p.add_argument("--single-steps", type=int, default=2000, help="env steps of each single-env measurement")
     p.add_argument("--label", default="this checkout", help="name of the version measured")
     args = p.parse_args(argv)
 
@@ -62,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[{i}/{len(rows)}] {model}: {n_envs} envs on {workers} workers, overlap_updates={overlap}, "
               f"update_threads={threads}, {steps} env steps", file=sys.stderr, flush=True)
         row = recipe_training_rate(model, n_envs=n_envs, n_workers=workers, env_steps_per_update=64, steps=steps,
-                                   overlap_updates=overlap, update_threads=threads)
+                                   overlap_updates=overlap, update_threads=threads, single_steps=args.single_steps)
         out["rows"].append({"version": args.label, "model": model, **row})
         print(f"    {args.label}: {row['training_env_steps_per_s']:.0f} env steps/s, one env {row['single_env_steps_per_s']:.0f}, "
               f"ratio {row['training_to_envs_ratio']:.2f}", file=sys.stderr, flush=True)
