@@ -293,9 +293,7 @@ class MuscleEnv(gym.Env):
         self.n_muscles = len(self.muscle_ids)
         self.muscle_names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, int(i)) for i in self.muscle_ids]
         self.muscles = MuscleParams.from_model(m, self.muscle_ids)
-        consecutive = np.array_equal(self.muscle_ids, np.arange(self.n_muscles))
-        self._ctrl_rows = slice(0, self.n_muscles) if consecutive else self.muscle_ids
-        self._ctrl_index = index_array(self.muscle_ids)
+        self._ctrl_index = index_array(self.muscle_ids)  # the muscles' ctrl rows, action order
 
         # joint groups and locks (locked at the reference cycle's mean)
         samples = self.reference.qpos(np.linspace(0.0, self.reference.period, 50, endpoint=False))
@@ -516,18 +514,19 @@ class MuscleEnv(gym.Env):
                                      "numbers in [0, 1] (check the policy's output)")
         return int(changed)
 
-    def _read_state(self, qref: np.ndarray, vref: np.ndarray, phase: float) -> tuple[bool, tuple, int]:
+    def _read_state(self, ref_now: tuple, ref_next: tuple, phase: float) -> tuple[bool, tuple, int]:
         """After ``mj_step``: the divergence test (MuJoCo's bad-state warning counters moved, or the state failed
         :func:`~mshuman.envs.kernels.state_is_sane`: |q̇|² above the bound, a non-finite q̈), the tracking sums
-        against ``qref``/``vref`` and the next observation (repaired when diverged), in one compiled call
-        (:func:`mshuman.envs.kernels.after_physics`). Returns (diverged, the five sums of
-        :func:`~mshuman.envs.kernels.tracking_sums`, observation entries clipped)."""
+        against ``ref_now`` (q^r, q̇^r) and the observation with ``ref_next`` as targets (repaired when
+        diverged), in one compiled call (:func:`mshuman.envs.kernels.after_physics`). Returns (diverged, the
+        five sums of :func:`~mshuman.envs.kernels.tracking_sums`, observation entries clipped)."""
         ob = self.obs_normaliser
         ob.write_task(self._task_observation())
         angle = 2.0 * math.pi * phase
-        diverged, self._bad_warnings, *sums, clipped = after_physics(
-            self._bad_counts, self._bad_warnings, self._max_qvel_sq, *self._tracking_args, qref, vref, ob.buffer,
-            math.sin(angle), math.cos(angle), *self._state_views, *self._ref_next, *ob.kernel_constants)
+        diverged, bad, *sums, clipped = after_physics(
+            self._bad_counts, self._bad_warnings, self._max_qvel_sq, *self._tracking_args, *ref_now, ob.buffer,
+            math.sin(angle), math.cos(angle), *self._state_views, *ref_next, *ob.kernel_constants)
+        self._bad_warnings = bad
         return diverged, sums, clipped
 
     def step(self, action):
@@ -545,7 +544,7 @@ class MuscleEnv(gym.Env):
         qref, vref = self._ref_now = self._ref_next
         self._ref_next = self._reference_at(self._steps + 1)
         phase = float(self.reference.phase(t))
-        diverged, sums, clipped_obs = self._read_state(qref, vref, phase)
+        diverged, sums, clipped_obs = self._read_state(self._ref_now, self._ref_next, phase)
         if diverged:
             reward, terms, diagnostics, errors = 0.0, self._zero_terms(), {}, {}
             fell = False

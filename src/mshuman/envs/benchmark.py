@@ -29,7 +29,8 @@ def compare_step_rates(env_id: str = "mshuman/Walk-v0", steps: int = 500, seed: 
     m, k = u.model, u.frame_skip
     raw = mujoco.MjData(m)
     rng = np.random.default_rng(seed)
-    rows = u._ctrl_rows
+    ids = u.muscle_ids  # a slice where the muscles are the first actuators: the raw loop's cheapest write
+    rows = slice(0, len(ids)) if np.array_equal(ids, np.arange(len(ids))) else ids
     spec = mujoco.mjtState.mjSTATE_INTEGRATION
     state = np.empty(mujoco.mj_stateSize(m, spec))
     env_time = raw_time = 0.0

@@ -225,7 +225,7 @@ class ModelReference:
         n = len(qpos_table)
         self.period = float(period) if period else n / self.framerate
         self.duration = self.period if cyclic else (n - 1) / self.framerate
-        self.advance = np.zeros(model.nq) if advance is None else np.asarray(advance, dtype=float)
+        self.advance = np.zeros(model.nq) if advance is None else np.ascontiguousarray(advance, dtype=float)
         self.samples = qpos_table
         self.stride = float(stride) if stride else None
         self.meta = dict(meta or {})
@@ -248,7 +248,6 @@ class ModelReference:
         # the spline's piecewise cubic coefficients, evaluated directly by the queries (_spline_state)
         self._breaks = np.ascontiguousarray(self._spline.x, dtype=float)
         self._coef = np.ascontiguousarray(self._spline.c, dtype=float)  # (4, segments, nq), highest power first
-        self.advance = np.ascontiguousarray(self.advance)
         # qvel layout: map qpos columns of hinge/slide joints to dof columns
         self._scalar_q, self._scalar_v, self._quat_v = [], [], []
         for j in range(model.njnt):
