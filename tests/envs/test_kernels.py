@@ -79,6 +79,7 @@ def test_tracking_sums_are_task_cores_error_sums(fixture, request):
     assert (pos, vel, con) == pytest.approx((p2, v2, c2), rel=1e-12)
     assert jmax == np.abs(eq).max()
     assert root == pytest.approx(math.hypot(*(q - qref)[js.root_horizontal]), rel=1e-12)
+    assert (L.root_quat >= 0) == (fixture == "walk_myo")  # MyoFullBody's free root; MS-Human-700's six joints
     if L.root_quat >= 0:  # a free root's orientation error joins the concerned sum: |mju_subQuat|²
         a = L.root_quat
         qref[a:a + 4] /= np.linalg.norm(qref[a:a + 4])
