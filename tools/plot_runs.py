@@ -27,6 +27,8 @@ def main() -> None:
     p.add_argument("--title", default="")
     p.add_argument("--out", required=True)
     p.add_argument("--lengths", action="store_true", help="also a panel of the mean episode length")
+    p.add_argument("--cycle", type=float, metavar="STEPS",
+                   help="with --lengths: a line at one gait cycle of this many env steps")
     args = p.parse_args()
     pairs = [item.split("=", 1) if "=" in item else (item, Path(item).name) for item in args.runs]
     runs = [(load_run(path), label) for path, label in pairs]
@@ -40,6 +42,10 @@ def main() -> None:
             ax.plot([r["env_steps"] for r in rows], [r[key] for r in rows], label=label, linewidth=1.4)
         base = runs[0][0].baselines
         draw_baselines(ax, {name: base[name][key] for name in BASELINE_ORDER if name in base})
+        if key == "length_mean" and args.cycle:
+            ax.axhline(args.cycle, color="tab:green", linestyle=":", linewidth=1.2,
+                       label=f"one gait cycle: {args.cycle:g} steps")
+            ax.legend(fontsize=7, loc="best")
         ax.set_xlabel("environment steps")
         ax.set_ylabel("evaluation return" if key == "return_mean" else "episode length (steps)")
         ax.grid(alpha=0.3)
