@@ -5,9 +5,10 @@ tracking-error sums and the observation fill, the last three in one call after `
 On the 100-muscle legs model ``mj_step`` takes about 0.9 ms per control step. The same work written as NumPy
 calls (some forty of them, ~1 µs each in a hot loop) ran the env at 0.81-0.86 of raw ``mj_step``; one
 compiled call per part at 0.86-0.91 (median 0.88), all three in one call at 0.905-0.93 (median 0.92; 8
-rounds each, one session on 2 idle cores, benchmarks/README.md). Between ``mj_step`` calls, whose data evicts the interpreter's, a call
-costs 5-10× its hot-loop time, and each argument a Numba call checks adds to it: hence one call with
-MjData's arrays held as views. The formulas are the ones of :mod:`mshuman.envs.task_core` and
+rounds each, one session on 2 idle cores, benchmarks/README.md). Between ``mj_step`` calls, whose data evicts
+the interpreter's, a Numba call with 30 array arguments cost 10-15 µs against 3 µs in a hot loop, one with 3
+arguments 3-4 µs, and each MjData attribute read makes a new array object: hence one call with MjData's
+arrays held as views. The formulas are the ones of :mod:`mshuman.envs.task_core` and
 :class:`~mshuman.envs.observation.ObservationNormaliser`, which document them; the batched torch backend
 computes the same with array operations, and the tests compare these kernels with those array formulas and
 with MuJoCo's ``mju_subQuat`` (tests/envs/test_kernels.py).
