@@ -59,3 +59,60 @@ def test_reset_is_mj_resetData_for_every_step_after_it(fixture, request):
         assert np.array_equal(a1, a2) and r1 == r2 and (t1, tr1) == (t2, tr2)
         assert not i1["diverged"] and i1["tracking_error"] == i2["tracking_error"]
     assert int(env.data.warning.number.sum()) == 0
+
+
+def test_the_compiled_step_is_the_step_through_the_bindings(walk_ms):
+    """``compiled_step`` (the clip, mj_step and the readout in one compiled call) against the same step part by
+    part: the same observations, rewards, ends and info over 150 steps, across the reference table's 64-row
+    evaluations and an episode start."""
+    import copy
+
+    env = walk_ms.unwrapped
+    if not env.compiled_step:
+        pytest.skip("mj_step's address is not known here")
+    term = copy.deepcopy(env.config.termination)
+    env.config.termination.max_tracking_rms, env.config.termination.fall_height_fraction = 1e9, 0.0
+    rng = np.random.default_rng(2)
+    actions = rng.random((150, env.action_space.shape[0])) * 0.3  # float64, as a list of floats below
+
+    def run(compiled: bool):
+        env.compiled_step = compiled
+        out = [env.reset(seed=4, options={"phase": 0.9})]
+        for k, a in enumerate(actions):
+            out.append(env.step(a.tolist() if k == 70 else a))
+        return out
+
+    try:
+        by_parts, compiled = run(False), run(True)
+    finally:
+        env.compiled_step = True
+        env.config.termination = term
+    assert sum(1 for *_, info in by_parts[1:] if info["diverged"]) == 0
+    for (o1, *rest1), (o2, *rest2) in zip(by_parts, compiled):
+        assert np.array_equal(o1, o2) and rest1 == rest2
+
+
+def test_which_tasks_step_in_one_compiled_call(walk_ms, exo_myo):
+    from mshuman.envs.kernels import I_MJ_STEP
+
+    assert walk_ms.unwrapped.compiled_step or walk_ms.unwrapped._ints[I_MJ_STEP] == 0
+    assert not exo_myo.unwrapped.compiled_step  # its PID runs before the physics, in Python
+
+
+def test_a_checkpoint_with_the_reference_rows_of_an_earlier_version_restores(walk_ms):
+    """Checkpoints before the packed step also held the reference table and rows (``_chunk_q``, ``_ref_now`` ...):
+    set_state ignores them and evaluates the table again, so the resumed steps are the same."""
+    env = walk_ms.unwrapped
+    env.reset(seed=8)
+    rng = np.random.default_rng(8)
+    actions = rng.random((10, env.action_space.shape[0])).astype(np.float32)
+    for a in actions[:4]:
+        env.step(a)
+    state = env.get_state()
+    old = {**state, "episode": {**state["episode"], "_chunk_start": 5, "_chunk_q": np.zeros((3, env.model.nq)),
+                                "_chunk_v": np.zeros((3, env.model.nv)), "_ref_now": None, "_ref_next": None}}
+    after = [env.step(a) for a in actions[4:]]
+    env.set_state(old)
+    again = [env.step(a) for a in actions[4:]]
+    for (o1, r1, *_), (o2, r2, *_) in zip(after, again):
+        assert np.array_equal(o1, o2) and r1 == r2

@@ -163,3 +163,107 @@ def test_state_is_sane():
 def test_index_array():
     assert index_array(slice(2, 5)).tolist() == [2, 3, 4]
     assert index_array(np.array([4, 1])).dtype == np.int64
+
+
+def test_pack_step_lays_out_every_part_at_its_slots():
+    from mshuman.envs import kernels as K
+
+    ints = {name: i + 1 for i, name in enumerate(K.INT_SCALARS)}
+    int_arrays = {name: np.arange(i + 1) * 10 + i for i, name in enumerate(K.INT_ARRAYS)}
+    floats = {name: 0.5 + i for i, name in enumerate(K.FLOAT_SCALARS)}
+    float_arrays = {name: np.linspace(0, 1, i + 2) for i, name in enumerate(K.FLOAT_ARRAYS)}
+    packed_ints, packed_floats = K.pack_step(ints, int_arrays, floats, float_arrays)
+    assert packed_ints.dtype == np.int64 and packed_floats.dtype == np.float64
+    assert [packed_ints[getattr(K, "I_" + n.upper().replace("ACTUATOR_", ""))] for n in K.INT_SCALARS] == \
+        list(ints.values())
+    for k, name in enumerate(K.INT_ARRAYS):
+        np.testing.assert_array_equal(K._int_array(packed_ints, K.A_TRACKED_Q + 2 * k), int_arrays[name])
+    assert packed_floats[K.F_N_CONCERNED] == floats["n_concerned"] and packed_floats[K.F_ROOT_INV] == 0.5
+    for k, name in enumerate(K.FLOAT_ARRAYS):
+        np.testing.assert_array_equal(K._float_array(packed_floats, K.B_Q_OFFSET + 2 * k), float_arrays[name])
+
+
+def test_mjdata_view_reads_mjdatas_own_fields(walk_myo):
+    from mshuman.envs.kernels import MEM_FIELDS, mjdata_view
+
+    u, rng = _random_state(walk_myo, 5)
+    mem, offsets = mjdata_view(u.data)
+    for name, off in zip(MEM_FIELDS, offsets):
+        field = getattr(u.data, name)
+        assert np.array_equal(mem[off:off + field.size], field)
+    u.data.qvel[3] = 123.25  # the same memory, not a copy
+    assert mem[offsets[MEM_FIELDS.index("qvel")] + 3] == 123.25
+
+
+@pytest.mark.parametrize("fixture", ["walk_ms", "walk_myo"])
+def test_step_readout_is_after_physics_then_task_cores_summary_and_fall_test(fixture, request):
+    from mshuman.envs.kernels import ERROR_KEYS, step_readout
+    from mshuman.envs.task_core import fell_test, summary_errors
+
+    env = request.getfixturevalue(fixture)
+    u, rng = _random_state(env, 6)
+    L, norm, d = u.tracking_layout, u.obs_normaliser, u.data
+    row = 5
+    table = u._table.copy()
+    table[row, :u.model.nq] = d.qpos + rng.normal(0, 0.05, u.model.nq)  # a reference row near the state
+    table[row, u.model.nq:-1] = d.qvel + rng.normal(0, 0.5, u.model.nv)
+    tq, tv, phase = table[row + 1, :u.model.nq], table[row + 1, u.model.nq:-1], table[row, -1]
+    counts = np.zeros(3, np.int32)
+    obs = np.empty(norm.size, np.float32)
+    out = step_readout(u._mem, u._ints, u._consts, counts, table, norm.buffer, obs, 0, row)
+    diverged, bad, fell, clipped, got_phase = out[:5]
+    angle = 2 * math.pi * phase
+    expected = after_physics(counts, 0, u._max_qvel_sq, d.qacc, L.tracked_q, L.tracked_v, L.concerned_q,
+                             L.root_quat, table[row, :u.model.nq], table[row, u.model.nq:-1], np.empty(norm.size),
+                             math.sin(angle), math.cos(angle), d.qpos, d.qvel, d.actuator_force, d.actuator_length,
+                             d.actuator_velocity, d.act, tq, tv, *norm.kernel_constants)
+    assert (diverged, bad, clipped, got_phase) == (False, 0, expected[7], phase)
+    pos, vel, con, jmax, offset = expected[2:7]
+    errors = summary_errors(pos, vel, con, d.qpos[L.root_vertical], table[row, L.root_vertical], L)
+    errors.update(joint_max=jmax, root_offset=offset)
+    assert dict(zip(ERROR_KEYS, out[5:])) == pytest.approx(errors, rel=1e-15)
+    assert fell == bool(fell_test(errors, u.config.termination))
+    filled, _ = norm.fill(d, phase, tq, tv)
+    np.testing.assert_array_equal(obs, filled)  # float32, bit for bit the observation map's
+    from mshuman.envs.kernels import F_FALL_FRACTION, F_MAX_RMS
+
+    saved = u._consts[F_MAX_RMS]
+    u._consts[F_MAX_RMS] = 0.5 * errors["joint_rms"]  # the fall test reads the packed threshold
+    try:
+        assert step_readout(u._mem, u._ints, u._consts, counts, table, norm.buffer, obs, 0, row)[2] is True
+    finally:
+        u._consts[F_MAX_RMS] = saved
+    assert u._consts[F_FALL_FRACTION] == u.config.termination.fall_height_fraction
+    counts[0] = 1  # a bad-state warning: diverged, zero errors, fell False
+    out = step_readout(u._mem, u._ints, u._consts, counts, table, norm.buffer, obs, 0, row)
+    assert out[:3] == (True, 1, False) and out[5:] == (0.0,) * 10
+
+
+def test_step_physics_is_clip_mj_step_and_readout(walk_ms):
+    from mshuman.envs.kernels import I_MJ_STEP, step_physics, step_readout
+
+    u = walk_ms.unwrapped
+    if not u._ints[I_MJ_STEP]:  # the library was not found on this platform
+        pytest.skip("mj_step's address is not known here")
+    walk_ms.reset(seed=7)
+    rng = np.random.default_rng(7)
+    a = rng.uniform(-0.2, 1.2, u.n_muscles).astype(np.float32)
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION  # the warm start included
+    start = np.empty(mujoco.mj_stateSize(u.model, spec))
+    mujoco.mj_getState(u.model, u.data, start, spec)
+    norm, counts = u.obs_normaliser, np.zeros(3, np.int32)
+    obs = np.empty(norm.size, np.float32)
+    changed, first_nan, out = step_physics(a, u._mem, u._ints, u._consts, counts, u._table, norm.buffer, obs, 0, 1)
+    after = u.data.qpos.copy()
+    assert (changed, first_nan) == (int(np.count_nonzero((a < 0) | (a > 1))), -1) and changed > 0
+    mujoco.mj_setState(u.model, u.data, start, spec)  # the same step through the bindings
+    u.data.ctrl[u.muscle_ids] = np.clip(a, 0, 1)
+    mujoco.mj_step(u.model, u.data, nstep=u.frame_skip)
+    assert np.array_equal(after, u.data.qpos)
+    obs2 = np.empty(norm.size, np.float32)
+    assert step_readout(u._mem, u._ints, u._consts, counts, u._table, norm.buffer, obs2, 0, 1) == out
+    assert np.array_equal(obs, obs2)
+    a[4] = np.nan  # nothing written, nothing stepped
+    ctrl, qpos = u.data.ctrl.copy(), u.data.qpos.copy()
+    changed, first_nan, out = step_physics(a, u._mem, u._ints, u._consts, counts, u._table, norm.buffer, obs, 0, 1)
+    assert first_nan == 4 and np.array_equal(ctrl, u.data.ctrl) and np.array_equal(qpos, u.data.qpos)

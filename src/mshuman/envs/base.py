@@ -30,8 +30,10 @@ import numpy as np
 from mshuman.envs.assist import RootHarness
 from mshuman.envs.config import WalkConfig, make_config
 from mshuman.envs.observation import ObservationNormaliser
-from mshuman.envs.kernels import after_physics, clip_excitation, tracking_sums
-from mshuman.envs.task_core import TrackingLayout, fell_test, index_array, summary_errors
+from mshuman.envs.kernels import (
+    ERROR_KEYS, F_FALL_FRACTION, F_MAX_RMS, I_MJ_STEP, MEM_FIELDS, clip_excitation, mj_step_address, mjdata_view, pack_step,
+    step_physics, step_readout, tracking_sums)
+from mshuman.envs.task_core import TrackingLayout, index_array, summary_errors
 from mshuman.errors import MshumanError
 from mshuman.models.loading import LoadedModel, compile_spec, load_model
 from mshuman.models.muscle import MuscleParams
@@ -45,6 +47,7 @@ _BAD_STATE_WARNINGS = slice(int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mj
 assert (_BAD_STATE_WARNINGS.stop - _BAD_STATE_WARNINGS.start == 3
         and int(mujoco.mjtWarning.mjWARN_BADQVEL) == _BAD_STATE_WARNINGS.start + 1)
 _INTEGRATION = mujoco.mjtState.mjSTATE_INTEGRATION
+_MJ_STEP = mj_step_address()  # 0 where the library is not found: the env steps through the bindings
 LOCK_PREFIX = "mshuman_lock_"
 MUJOCO_LOGGER = logging.getLogger("mshuman.mujoco")
 
@@ -242,7 +245,7 @@ class MuscleEnv(gym.Env):
     # ``mshuman bench``'s step breakdown times. Kept here, beside the methods, so that renaming one renames it
     # here (tests/envs/test_walk.py checks that every entry exists).
     STEP_PHASES = (
-        ("", "_reference_at", "reference_query"),
+        ("", "_load_reference", "reference_query"),
         ("", "_reward", "reward"),
         ("", "_set_action", "action"),
         ("", "_read_state", "state_readout"),
@@ -329,16 +332,41 @@ class MuscleEnv(gym.Env):
         self._t = 0.0
         self._t0 = 0.0
         self._steps = 0
-        self._ref_now = self._ref_next = (samples[0], np.zeros(m.nv))
         self._recorder = None
         self._clean_state: np.ndarray | None = None
-        # what the step reads and writes, held as views of MjData's arrays (each attribute access would make a
-        # new array object: some µs per step, with the caches as mj_step leaves them)
-        d, js = self.data, self.joints
-        self._ctrl, self._bad_counts = d.ctrl, d.warning.number[_BAD_STATE_WARNINGS]
-        self._state_views = (d.qpos, d.qvel, d.actuator_force, d.actuator_length, d.actuator_velocity, d.act)
-        self._tracking_args = (d.qacc, self.tracking_layout.tracked_q, self.tracking_layout.tracked_v,
-                               self.tracking_layout.concerned_q, self.tracking_layout.root_quat)
+        # what the step reads and writes: MjData's arrays as views (each attribute access would make a new array
+        # object: some µs per step, with the caches as mj_step leaves them), the readout's inputs packed
+        self._ctrl, self._bad_counts = self.data.ctrl, self.data.warning.number[_BAD_STATE_WARNINGS]
+        self._has_task_observation = bool(self._task_observation_sizes())
+        self._action_shape = (self.n_muscles,)
+        self._mem, self._ints, self._consts = self._pack_step()
+        self._load_reference(0)
+        # the whole step in one compiled call (kernels.step_physics) where no Python runs between the controls,
+        # mj_step and the readout: no root harness, no task hook before the physics, no task observation.
+        # False: the same step through the bindings, part by part
+        self.compiled_step = bool(self._ints[I_MJ_STEP]) and not self.assist.enabled and (
+            type(self)._before_physics is MuscleEnv._before_physics) and not self._has_task_observation
+
+    def _pack_step(self):
+        """MjData's view and the packed index arrays and constants of :func:`~mshuman.envs.kernels.step_readout`."""
+        m, L, ob, term = self.model, self.tracking_layout, self.obs_normaliser.map, self.config.termination
+        mem, offsets = mjdata_view(self.data)
+        ints, consts = pack_step(
+            {**dict(zip(MEM_FIELDS, offsets)), "nq": m.nq, "nv": m.nv, "na": m.na, "nu": m.nu,
+             "root_quat": L.root_quat, "root_vertical": L.root_vertical, "mj_step": _MJ_STEP,
+             "model": m._address, "data": self.data._address, "nstep": self.frame_skip},
+            {"tracked_q": L.tracked_q, "tracked_v": L.tracked_v, "concerned_q": L.concerned_q,
+             "root_horizontal": ob.root_horizontal, "qpos_columns": ob.qpos_columns,
+             "muscle_rows": index_array(ob.muscle_rows), "act_rows": index_array(ob.act_rows),
+             "ctrl_rows": self._ctrl_index},
+            {"root_inv": ob.root_inv, "clip": ob.clip, "max_qvel_sq": self._max_qvel_sq,
+             "height_offset": L.height_offset, "fall_fraction": term.fall_height_fraction,
+             "max_rms": term.max_tracking_rms, "n_q": max(len(L.tracked_q), 1), "n_v": max(len(L.tracked_v), 1),
+             "n_concerned": L.n_concerned},
+            {"q_offset": ob.q_offset, "q_inv": ob.q_inv, "v_inv": ob.v_inv, "force_scale": ob.force_scale,
+             "length_scale": ob.length_scale, "length_offset": ob.length_offset,
+             "velocity_scale": ob.velocity_scale})
+        return mem, ints, consts
 
     # ---- hooks for tasks ---------------------------------------------------------------------------
     def _setup_task(self) -> None:
@@ -359,7 +387,9 @@ class MuscleEnv(gym.Env):
     def _before_physics(self) -> None:
         """Called each step after the muscle controls are set, before ``mj_step``."""
 
-    def _reward(self, qref: np.ndarray, vref: np.ndarray, errors: dict) -> tuple[float, dict, dict]:
+    def _reward(self, errors: dict) -> tuple[float, dict, dict]:
+        """(reward, additive terms, diagnostics) of the current state from the step's ``tracking_error`` dict
+        (the reference now is :attr:`_ref_now`)."""
         raise NotImplementedError
 
     def _task_info(self, info: dict) -> None:
@@ -379,7 +409,7 @@ class MuscleEnv(gym.Env):
     def _error_summary(self, pos_sq, vel_sq, concerned_sq, joint_max, root_offset, qref) -> dict:
         """The step's ``tracking_error`` dict from the kernels' sums (free root orientation included)."""
         rv = self.tracking_layout.root_vertical
-        out = summary_errors(pos_sq, vel_sq, concerned_sq, self._state_views[0].item(rv), qref.item(rv),
+        out = summary_errors(pos_sq, vel_sq, concerned_sq, self.data.qpos.item(rv), qref.item(rv),
                              self.tracking_layout)
         out["joint_max"] = joint_max
         out["root_offset"] = root_offset
@@ -395,13 +425,13 @@ class MuscleEnv(gym.Env):
         """Reward, its terms and the tracking errors of the current state against the current reference."""
         qref, vref = self._ref_now
         errors = self.tracking_errors(qref, vref)
-        reward, terms, diagnostics = self._reward(qref, vref, errors)
+        reward, terms, diagnostics = self._reward(errors)
         return {"reward": reward, "reward_terms": terms, "reward_diagnostics": diagnostics, "tracking_error": errors}
 
     # ---- exact state (checkpoints) -------------------------------------------------------------------
     # The episode's own variables a step depends on, besides MuJoCo's integration state; a task adds its own.
-    EPISODE_STATE: ClassVar[tuple[str, ...]] = ("_t0", "_t", "_steps", "_chunk_start", "_chunk_q", "_chunk_v",
-                                                "_ref_now", "_ref_next", "_bad_warnings")
+    # (The reference table is a function of _t0 and _steps: set_state evaluates it again.)
+    EPISODE_STATE: ClassVar[tuple[str, ...]] = ("_t0", "_t", "_steps", "_bad_warnings")
 
     def get_state(self) -> dict:
         """Everything the next :meth:`step` depends on: MuJoCo's integration state (``mj_getState``,
@@ -426,9 +456,9 @@ class MuscleEnv(gym.Env):
         mujoco.mj_forward(self.model, self.data)
         self.data.warning.number[:] = state["warnings"]
         for k, v in state["episode"].items():
-            setattr(self, k, copy.deepcopy(v))
-        for k in ("_chunk_q", "_chunk_v"):
-            getattr(self, k).flags.writeable = False
+            if k in self.EPISODE_STATE:  # an earlier version's checkpoint also holds its reference table
+                setattr(self, k, copy.deepcopy(v))
+        self._load_reference(self._steps)
         self.np_random.bit_generator.state = copy.deepcopy(state["rng"])
 
     # ---- gymnasium API -----------------------------------------------------------------------------
@@ -445,9 +475,11 @@ class MuscleEnv(gym.Env):
         self.assist.reset(d)
         self._t0 = self._t = t0
         self._steps = 0
-        self._chunk_q = self._chunk_q[:0]  # the reference table is recomputed from the new start
-        self._ref_now = self._reference_at(0)
-        qpos, qvel = self._ref_now[0].copy(), self._ref_now[1].copy()
+        self._load_reference(0)
+        term = cfg.termination  # read at each reset, like every setting of the episode
+        self._consts[F_FALL_FRACTION], self._consts[F_MAX_RMS] = term.fall_height_fraction, term.max_tracking_rms
+        qpos, qvel = self._reference_at(0)
+        qpos, qvel = qpos.copy(), qvel.copy()
         if len(self.joints.locked):
             qpos[self.joints.locked] = self._lock_values
             qvel[self.joints.locked_dofs] = 0.0
@@ -460,7 +492,6 @@ class MuscleEnv(gym.Env):
         d.time = t0
         mujoco.mj_forward(m, d)
         self._bad_warnings = 0
-        self._ref_next = self._reference_at(1)
         obs, clipped = self.obs_normaliser.fill(d, float(ref.phase(t0)), *self._ref_next, self._task_observation())
         return obs, {"phase": float(ref.phase(t0)), "clipped_observations": clipped, "time": t0}
 
@@ -484,20 +515,37 @@ class MuscleEnv(gym.Env):
         """q^r and q̇^r at ``times``, (n, nq) and (n, nv); a task may complete them (the exo joints)."""
         return self.reference.state(times)
 
-    def _reference_at(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """q^r, q̇^r at control step ``k`` of the episode (time t0 + k control_dt), as read-only rows.
+    def _load_reference(self, k: int) -> None:
+        """Evaluate the reference table from control step ``k``: :attr:`REFERENCE_CHUNK` rows of q^r, q̇^r and the
+        phase (one vectorised spline evaluation for 64 steps), read-only; ``_chunk_q`` and ``_chunk_v`` are its
+        q^r and q̇^r columns."""
+        times = self._t0 + (k + np.arange(self.REFERENCE_CHUNK)) * self.control_dt
+        q, v = self._reference_table(times)
+        nq, nv = q.shape[1], v.shape[1]
+        table = np.empty((len(times), nq + nv + 1))
+        table[:, :nq], table[:, nq:nq + nv], table[:, -1] = q, v, self.reference.phase(times)
+        table.flags.writeable = False
+        self._chunk_start, self._table = k, table
+        self._chunk_q, self._chunk_v = table[:, :nq], table[:, nq:nq + nv]
 
-        The reference is evaluated in vectorised chunks of :attr:`REFERENCE_CHUNK` control times (one spline
-        evaluation serves 64 steps), so a step only indexes a row.
-        """
+    def _reference_at(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """q^r, q̇^r at control step ``k`` of the episode (time t0 + k control_dt), as read-only rows of the
+        reference table (evaluated again from ``k`` when it does not hold row ``k``)."""
         i = k - self._chunk_start
         if i < 0 or i >= len(self._chunk_q):
-            self._chunk_start, i = k, 0
-            times = self._t0 + (k + np.arange(self.REFERENCE_CHUNK)) * self.control_dt
-            self._chunk_q, self._chunk_v = self._reference_table(times)
-            self._chunk_q.flags.writeable = False
-            self._chunk_v.flags.writeable = False
+            self._load_reference(k)
+            i = 0
         return self._chunk_q[i], self._chunk_v[i]
+
+    @property
+    def _ref_now(self) -> tuple[np.ndarray, np.ndarray]:
+        """q^r, q̇^r at the current control time."""
+        return self._reference_at(self._steps)
+
+    @property
+    def _ref_next(self) -> tuple[np.ndarray, np.ndarray]:
+        """q^r, q̇^r at the next control time (the observation's targets)."""
+        return self._reference_at(self._steps + 1)
 
     def _set_action(self, action) -> int:
         a = np.asarray(action)
@@ -514,50 +562,65 @@ class MuscleEnv(gym.Env):
                                      "numbers in [0, 1] (check the policy's output)")
         return int(changed)
 
-    def _read_state(self, ref_now: tuple, ref_next: tuple, phase: float) -> tuple[bool, tuple, int]:
-        """After ``mj_step``: the divergence test (MuJoCo's bad-state warning counters moved, or the state failed
-        :func:`~mshuman.envs.kernels.state_is_sane`: |q̇|² above the bound, a non-finite q̈), the tracking sums
-        against ``ref_now`` (q^r, q̇^r) and the observation with ``ref_next`` as targets (repaired when
-        diverged), in one compiled call (:func:`mshuman.envs.kernels.after_physics`). Returns (diverged, the
-        five sums of :func:`~mshuman.envs.kernels.tracking_sums`, observation entries clipped)."""
+    def _table_row(self, k: int) -> int:
+        """The reference table's row of control step ``k``, the table evaluated again from ``k`` unless it holds
+        rows ``k`` and ``k + 1``."""
+        i = k - self._chunk_start
+        if i < 0 or i + 1 >= len(self._table):
+            self._load_reference(k)
+            i = 0
+        return i
+
+    def _read_state(self):
+        """After ``mj_step``, in one compiled call (:func:`mshuman.envs.kernels.step_readout`): the divergence test
+        (MuJoCo's bad-state warning counters moved, or the state failed
+        :func:`~mshuman.envs.kernels.state_is_sane`: |q̇|² above the bound, a non-finite q̈), the tracking errors
+        against the reference now, the fall test, and the observation with the next reference row as targets
+        (repaired when diverged). Returns the readout tuple of :func:`~mshuman.envs.kernels.step_readout` and the
+        observation."""
+        i = self._table_row(self._steps)
         ob = self.obs_normaliser
-        ob.write_task(self._task_observation())
-        angle = 2.0 * math.pi * phase
-        diverged, bad, *sums, clipped = after_physics(
-            self._bad_counts, self._bad_warnings, self._max_qvel_sq, *self._tracking_args, *ref_now, ob.buffer,
-            math.sin(angle), math.cos(angle), *self._state_views, *ref_next, *ob.kernel_constants)
-        self._bad_warnings = bad
-        return diverged, sums, clipped
+        if self._has_task_observation:
+            ob.write_task(self._task_observation())
+        obs = ob.last = np.empty(ob.size, np.float32)
+        return step_readout(self._mem, self._ints, self._consts, self._bad_counts, self._table, ob.buffer, obs,
+                            self._bad_warnings, i), obs
 
     def step(self, action):
-        clipped_actions = self._set_action(action)
-        self._before_physics()
-        if self.assist.enabled:  # the harness follows the state at the physics rate (envs/assist.py)
-            qref, vref = self._ref_next
-            for _ in range(self.frame_skip):
-                self.assist.apply(self.data, qref, vref)
-                mujoco.mj_step(self.model, self.data)
+        if self.compiled_step:  # the excitations clipped, mj_step and the readout in one call
+            a = action if type(action) is np.ndarray else np.asarray(action)
+            if a.shape != self._action_shape or a.dtype.char not in "fd":
+                a = np.asarray(a, dtype=np.float64) if a.shape == self._action_shape else self._set_action(a)
+            row = self._table_row(self._steps + 1)  # before reading self._table: it may evaluate a new one
+            ob = self.obs_normaliser
+            obs = ob.last = np.empty(ob.size, np.float32)
+            clipped_actions, first_nan, out = step_physics(
+                a, self._mem, self._ints, self._consts, self._bad_counts, self._table, ob.buffer, obs,
+                self._bad_warnings, row)
+            if first_nan >= 0:
+                self._set_action(a)  # raises InvalidActionError, naming the muscles
+            self._steps += 1
         else:
-            mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
-        self._steps += 1
+            clipped_actions = self._set_action(action)
+            self._before_physics()
+            if self.assist.enabled:  # the harness follows the state at the physics rate (envs/assist.py)
+                qref, vref = self._ref_next
+                for _ in range(self.frame_skip):
+                    self.assist.apply(self.data, qref, vref)
+                    mujoco.mj_step(self.model, self.data)
+            else:
+                mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
+            self._steps += 1
+            out, obs = self._read_state()
         t = self._t = self._t0 + self._steps * self.control_dt
-        qref, vref = self._ref_now = self._ref_next
-        self._ref_next = self._reference_at(self._steps + 1)
-        phase = float(self.reference.phase(t))
-        diverged, sums, clipped_obs = self._read_state(self._ref_now, self._ref_next, phase)
-        if diverged:
-            reward, terms, diagnostics, errors = 0.0, self._zero_terms(), {}, {}
-            fell = False
-        else:
-            errors = self._error_summary(*sums, qref)
-            reward, terms, diagnostics = self._reward(qref, vref, errors)
-            fell = bool(fell_test(errors, self.config.termination))
-        obs = self.obs_normaliser.publish()
+        diverged, self._bad_warnings, fell = out[0], out[1], out[2]
+        errors = {} if diverged else dict(zip(ERROR_KEYS, out[5:]))
+        reward, terms, diagnostics = (0.0, self._zero_terms(), {}) if diverged else self._reward(errors)
         terminated = diverged or fell
         truncated = not terminated and self._steps >= self.max_steps
         info = {"reward_terms": terms, "reward_diagnostics": diagnostics, "tracking_error": errors,
                 "diverged": diverged, "fell": fell, "clipped_actions": clipped_actions,
-                "clipped_observations": clipped_obs, "phase": phase, "time": t}
+                "clipped_observations": out[3], "phase": out[4], "time": t}
         if self.assist.enabled:
             info["root_assist"] = self.assist.step_info()
         self._task_info(info)

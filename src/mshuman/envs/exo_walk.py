@@ -151,9 +151,9 @@ class ExoWalkEnv(MuscleEnv):
         """Bandage spring tensions, N (``mshuman.models.exo.bandage_forces``)."""
         return np.asarray(self._exo.bandage_forces(self.model, self.data, self._bandage_ids), dtype=float)
 
-    def _reward(self, qref: np.ndarray, vref: np.ndarray, errors: dict):
+    def _reward(self, errors: dict):
         up = self.joints.upper
-        e = self.data.qpos[up] - qref[up]
+        e = self.data.qpos[up] - self._ref_now[0][up]
         self._forces = self.interaction_forces()
         return exo_reward(float(e @ e), float(np.linalg.norm(self._forces)), self.config.exo_reward)
 

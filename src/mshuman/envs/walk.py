@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-import numpy as np
 
 from mshuman.envs.base import MuscleEnv
 from mshuman.envs.config import WalkConfig
@@ -99,5 +98,5 @@ class WalkEnv(MuscleEnv):
     config_class: ClassVar[type] = WalkConfig
     reward_term_names: ClassVar[tuple[str, ...]] = ("imitation",)
 
-    def _reward(self, qref: np.ndarray, vref: np.ndarray, errors: dict):
+    def _reward(self, errors: dict):
         return walk_reward(errors["position_sq"], errors["velocity_sq"], errors["concerned_sq"], self.config.reward)
