@@ -97,6 +97,11 @@ def test_which_tasks_step_in_one_compiled_call(walk_ms, exo_myo):
 
     assert walk_ms.unwrapped.compiled_step or walk_ms.unwrapped._ints[I_MJ_STEP] == 0
     assert not exo_myo.unwrapped.compiled_step  # its PID runs before the physics, in Python
+    import gymnasium as gym
+
+    env = gym.make("mshuman/Walk-v0", model="myofullbody", compiled_step=False)  # the explicit choice holds
+    assert env.unwrapped.config.compiled_step is False and env.unwrapped.compiled_step is False
+    env.close()
 
 
 def test_a_checkpoint_with_the_reference_rows_of_an_earlier_version_restores(walk_ms):

@@ -5,12 +5,14 @@ walking reference, and does everything the tasks share: actions (muscle excitati
 observation (:mod:`mshuman.envs.observation`), tracking errors, termination, divergence handling and
 rendering. A task subclass sets its variant and config class and writes its reward (:mod:`mshuman.envs.rewards`).
 
-Everything the step loop needs (index arrays, normalisation constants, buffers, views of MjData's arrays) is
-prepared once in ``__init__``; a step sets the controls, calls ``mj_step`` once with ``nstep = frame_skip``,
-takes the reference's next row (q^r and q̇^r at the next control time; evaluated in tables of 64 control
-times), and then, in one compiled call (:func:`mshuman.envs.kernels.after_physics`), checks divergence
-(MuJoCo's bad-state warning counters and one finiteness test), sums the tracking errors and fills the
-observation buffer; the reward and the info dict are built from those sums.
+Everything the step loop needs (index arrays, normalisation constants, buffers, a view of MjData's buffer) is
+prepared once in ``__init__`` and packed for the compiled kernels (:mod:`mshuman.envs.kernels`); the reference
+is a table of q^r, q̇^r and the phase at 64 control times, evaluated at once. A step clips the excitations
+into the controls, runs ``mj_step`` ``frame_skip`` times, and then checks divergence (MuJoCo's bad-state
+warning counters and one finiteness test), computes the tracking errors and the fall test against the
+reference row and fills the observation with the next row as targets; with ``compiled_step`` all of it is one
+compiled call (:func:`~mshuman.envs.kernels.step_physics`), else ``mj_step`` runs through the bindings between
+two compiled calls. The reward and the info dict are built from the errors in Python.
 """
 
 from __future__ import annotations
@@ -344,8 +346,9 @@ class MuscleEnv(gym.Env):
         # the whole step in one compiled call (kernels.step_physics) where no Python runs between the controls,
         # mj_step and the readout: no root harness, no task hook before the physics, no task observation.
         # False: the same step through the bindings, part by part
-        self.compiled_step = bool(self._ints[I_MJ_STEP]) and not self.assist.enabled and (
+        self.compiled_step = cfg.compiled_step and bool(self._ints[I_MJ_STEP]) and not self.assist.enabled and (
             type(self)._before_physics is MuscleEnv._before_physics) and not self._has_task_observation
+        self._has_task_info = type(self)._task_info is not MuscleEnv._task_info
 
     def _pack_step(self):
         """MjData's view and the packed index arrays and constants of :func:`~mshuman.envs.kernels.step_readout`."""
@@ -591,7 +594,9 @@ class MuscleEnv(gym.Env):
             a = action if type(action) is np.ndarray else np.asarray(action)
             if a.shape != self._action_shape or a.dtype.char not in "fd":
                 a = np.asarray(a, dtype=np.float64) if a.shape == self._action_shape else self._set_action(a)
-            row = self._table_row(self._steps + 1)  # before reading self._table: it may evaluate a new one
+            row = self._steps + 1 - self._chunk_start  # (before reading self._table: a new one may be made)
+            if row < 0 or row + 1 >= self.REFERENCE_CHUNK:
+                row = self._table_row(self._steps + 1)
             ob = self.obs_normaliser
             obs = ob.last = np.empty(ob.size, np.float32)
             clipped_actions, first_nan, out = step_physics(
@@ -623,7 +628,8 @@ class MuscleEnv(gym.Env):
                 "clipped_observations": out[3], "phase": out[4], "time": t}
         if self.assist.enabled:
             info["root_assist"] = self.assist.step_info()
-        self._task_info(info)
+        if self._has_task_info:
+            self._task_info(info)
         return obs, float(reward), terminated, truncated, info
 
     def _zero_terms(self) -> dict[str, float]:

@@ -81,6 +81,10 @@ class WalkConfig:
     termination: Termination = field(default_factory=Termination)
     observation: ObservationScales = field(default_factory=ObservationScales)
     assist: RootAssist = field(default_factory=RootAssist)  # pelvis harness; off (strength 0) as in the paper
+    # the excitation clip, mj_step and the step's readout in one compiled call where the task allows it
+    # (MuscleEnv.compiled_step); False: mj_step through the bindings, which turn a MuJoCo engine error into a
+    # Python exception (in the compiled call MuJoCo's own handler prints it and ends the process)
+    compiled_step: bool = True
 
 
 @dataclass

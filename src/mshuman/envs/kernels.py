@@ -1,23 +1,30 @@
 """The per-step arithmetic of one CPU env, compiled (Numba): excitation clipping, the divergence test, the
-tracking-error sums and the observation fill, the last three in one call after ``mj_step``
-(:func:`after_physics`).
+tracking-error sums and the observation fill; after ``mj_step`` in one call (:func:`after_physics`, with its
+arguments packed :func:`step_readout`), and the whole step, ``mj_step`` included, in one call
+(:func:`step_physics`, the env's ``compiled_step``).
 
 On the 100-muscle legs model ``mj_step`` takes about 0.9 ms per control step. The same work written as NumPy
 calls (some forty of them, ~1 µs each in a hot loop) ran the env at 0.81-0.86 of raw ``mj_step``; one
-compiled call per part at 0.86-0.91 (median 0.88), all three in one call at 0.905-0.93 (median 0.92; 8
-rounds each, one session on 2 idle cores, benchmarks/README.md). Between ``mj_step`` calls, whose data evicts
-the interpreter's, a Numba call with 30 array arguments cost 10-15 µs against 3 µs in a hot loop, one with 3
-arguments 3-4 µs, and each MjData attribute read makes a new array object: hence one call with MjData's
-arrays held as views. The formulas are the ones of :mod:`mshuman.envs.task_core` and
+compiled call per part at 0.86-0.91 (median 0.88), all three in one call at 0.905-0.93 (median 0.92), the
+whole step in one call at 0.94-0.98 (median 0.96; 8 rounds each, one session on 2 idle cores,
+benchmarks/README.md). Between ``mj_step`` calls, whose data evicts the interpreter's, every Python-level
+operation is slow: a Numba call with 34 array arguments cost 60 µs against 16 µs with one (about 1.3 µs an
+argument), a bare ``np.empty`` 20-35 µs, each MjData attribute read makes a new array object. Hence one call
+with few arguments: MjData's fields as offsets into one view of its buffer (:func:`mjdata_view`), the task's
+index arrays and constants packed into two arrays (:func:`pack_step`), and ``mj_step`` called from compiled
+code at its C address (:func:`mj_step_address`; 0 where the library is not found, and the env steps through
+the bindings). The formulas are the ones of :mod:`mshuman.envs.task_core` and
 :class:`~mshuman.envs.observation.ObservationNormaliser`, which document them; the batched torch backend
-computes the same with array operations, and the tests compare these kernels with those array formulas and
-with MuJoCo's ``mju_subQuat`` (tests/envs/test_kernels.py).
+computes the same with array operations, and the tests compare these kernels with those array formulas, with
+MuJoCo's ``mju_subQuat`` and ``mj_step`` (tests/envs/test_kernels.py), and the compiled step with the step
+through the bindings (tests/envs/test_env_state.py).
 
 Every kernel takes plain float64/int64 arrays (MjData's fields as they are) and writes into buffers the
 caller owns; none allocates. Elementwise products keep NumPy's operation order (no fused multiply-add,
 ``fastmath`` off), so an observation is bit-for-bit what the NumPy formula gives; the sums are sequential,
 so they differ from NumPy's pairwise sums in the last bits only. ``cache=True`` compiles once per machine
-(Numba's cache beside this file, or ``NUMBA_CACHE_DIR``); a process then loads them in milliseconds.
+(Numba's cache beside this file, or ``NUMBA_CACHE_DIR``); a process then loads them in milliseconds: the
+addresses :func:`step_physics` calls are data (``ints``), not globals, which keeps it cacheable.
 Importing Numba adds about 0.1 GB to each process (a training worker: 0.48 → 0.58 GB, measured).
 Written by hand: NumPy has no fused form of these few-element loops, and MuJoCo none of the task's terms.
 """
