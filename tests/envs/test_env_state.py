@@ -61,25 +61,26 @@ def test_reset_is_mj_resetData_for_every_step_after_it(fixture, request):
     assert int(env.data.warning.number.sum()) == 0
 
 
-def test_the_compiled_step_is_the_step_through_the_bindings(walk_ms):
+@pytest.mark.parametrize("fixture, steps", [("walk_ms", 150), ("pro_myo", 70)])
+def test_the_compiled_step_is_the_step_through_the_bindings(fixture, steps, request):
     """``compiled_step`` (the clip, mj_step and the readout in one compiled call) against the same step part by
-    part: the same observations, rewards, ends and info over 150 steps, across the reference table's 64-row
-    evaluations and an episode start."""
+    part: the same observations, rewards, ends and info, across the reference table's 64-row evaluations and
+    an episode start."""
     import copy
 
-    env = walk_ms.unwrapped
+    env = request.getfixturevalue(fixture).unwrapped
     if not env.compiled_step:
         pytest.skip("mj_step's address is not known here")
     term = copy.deepcopy(env.config.termination)
     env.config.termination.max_tracking_rms, env.config.termination.fall_height_fraction = 1e9, 0.0
     rng = np.random.default_rng(2)
-    actions = rng.random((150, env.action_space.shape[0])) * 0.3  # float64, as a list of floats below
+    actions = rng.random((steps, env.action_space.shape[0])) * 0.3  # float64, one step as a list of floats
 
     def run(compiled: bool):
         env.compiled_step = compiled
         out = [env.reset(seed=4, options={"phase": 0.9})]
         for k, a in enumerate(actions):
-            out.append(env.step(a.tolist() if k == 70 else a))
+            out.append(env.step(a.tolist() if k == 65 else a))
         return out
 
     try:
