@@ -122,9 +122,12 @@ def test_action_checks(walk_ms):
     assert info["clipped_actions"] == 5
     assert u.data.ctrl[[3, 10, 20]].tolist() == [1.0] * 3 and u.data.ctrl[[4, 5]].tolist() == [0.0] * 2
     a[7] = np.nan
+    qpos, ctrl, steps, last = u.data.qpos.copy(), u.data.ctrl.copy(), u._steps, u.obs_normaliser.last
     with pytest.raises(InvalidActionError, match=u.muscle_names[7]) as exc:
         walk_ms.step(a)
     assert isinstance(exc.value, ValueError) and isinstance(exc.value, MshumanError)
+    assert np.array_equal(u.data.qpos, qpos) and np.array_equal(u.data.ctrl, ctrl)  # nothing written or stepped
+    assert u._steps == steps and u.obs_normaliser.last is last
     with pytest.raises(InvalidActionError, match=r"\(700,\)"):
         walk_ms.step(np.zeros(12, np.float32))
 

@@ -33,8 +33,8 @@ from mshuman.envs.assist import RootHarness
 from mshuman.envs.config import WalkConfig, make_config
 from mshuman.envs.observation import ObservationNormaliser
 from mshuman.envs.kernels import (
-    ERROR_KEYS, F_FALL_FRACTION, F_MAX_RMS, I_MJ_STEP, MEM_FIELDS, clip_excitation, mj_step_address, mjdata_view, pack_step,
-    step_physics, step_readout, tracking_sums)
+    ERROR_KEYS, F_FALL_FRACTION, F_MAX_RMS, I_MJ_STEP, MEM_FIELDS, clip_excitation, mj_step_address, mjdata_view,
+    pack_step, step_physics, step_readout, tracking_sums)
 from mshuman.envs.task_core import TrackingLayout, index_array, summary_errors
 from mshuman.errors import MshumanError
 from mshuman.models.loading import LoadedModel, compile_spec, load_model
@@ -598,12 +598,13 @@ class MuscleEnv(gym.Env):
             if row < 0 or row + 1 >= self.REFERENCE_CHUNK:
                 row = self._table_row(self._steps + 1)
             ob = self.obs_normaliser
-            obs = ob.last = np.empty(ob.size, np.float32)
+            obs = np.empty(ob.size, np.float32)
             clipped_actions, first_nan, out = step_physics(
                 a, self._mem, self._ints, self._consts, self._bad_counts, self._table, ob.buffer, obs,
                 self._bad_warnings, row)
             if first_nan >= 0:
                 self._set_action(a)  # raises InvalidActionError, naming the muscles
+            ob.last = obs
             self._steps += 1
         else:
             clipped_actions = self._set_action(action)
