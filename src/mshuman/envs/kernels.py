@@ -9,8 +9,8 @@ compiled call per part at 0.86-0.91 (median 0.88), all three in one call at 0.90
 whole step in one call at 0.94-0.98 (median 0.96; 8 rounds each, one session on 2 idle cores,
 benchmarks/README.md). Between ``mj_step`` calls, whose data evicts the interpreter's, every Python-level
 operation is slow: a Numba call with 34 array arguments cost 60 µs against 16 µs with one (about 1.3 µs an
-argument), a bare ``np.empty`` 20-35 µs, each MjData attribute read makes a new array object. Hence one call
-with few arguments: MjData's fields as offsets into one view of its buffer (:func:`mjdata_view`), the task's
+argument), a bare ``np.empty`` 35 µs (one probe), and each MjData attribute read makes a new array object.
+Hence one call with few arguments: MjData's fields as offsets into one view of its buffer (:func:`mjdata_view`), the task's
 index arrays and constants packed into two arrays (:func:`pack_step`), and ``mj_step`` called from compiled
 code at its C address (:func:`mj_step_address`; 0 where the library is not found, and the env steps through
 the bindings). The formulas are the ones of :mod:`mshuman.envs.task_core` and
