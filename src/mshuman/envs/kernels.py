@@ -10,10 +10,10 @@ whole step in one call at 0.94-0.98 (median 0.96; 8 rounds each, one session on 
 benchmarks/README.md). Between ``mj_step`` calls, whose data evicts the interpreter's, every Python-level
 operation is slow: a Numba call with 34 array arguments cost 60 µs against 16 µs with one (about 1.3 µs an
 argument), a bare ``np.empty`` 35 µs (one probe), and each MjData attribute read makes a new array object.
-Hence one call with few arguments: MjData's fields as offsets into one view of its buffer (:func:`mjdata_view`), the task's
-index arrays and constants packed into two arrays (:func:`pack_step`), and ``mj_step`` called from compiled
-code at its C address (:func:`mj_step_address`; 0 where the library is not found, and the env steps through
-the bindings). The formulas are the ones of :mod:`mshuman.envs.task_core` and
+Hence one call with few arguments: MjData's fields as offsets into one view of its buffer (:func:`mjdata_view`),
+the task's index arrays and constants packed into two arrays (:func:`pack_step`), and ``mj_step`` called from
+compiled code at its C address (:func:`mj_step_address`; 0 where the library is not found, and the env steps
+through the bindings). The formulas are the ones of :mod:`mshuman.envs.task_core` and
 :class:`~mshuman.envs.observation.ObservationNormaliser`, which document them; the batched torch backend
 computes the same with array operations, and the tests compare these kernels with those array formulas, with
 MuJoCo's ``mju_subQuat`` and ``mj_step`` (tests/envs/test_kernels.py), and the compiled step with the step
@@ -238,7 +238,8 @@ ERROR_KEYS = ("position_sq", "velocity_sq", "concerned_sq", "joint_rms", "veloci
 F_ROOT_INV, F_CLIP, F_MAX_QVEL_SQ, F_HEIGHT_OFFSET, F_FALL_FRACTION, F_MAX_RMS, F_N_Q, F_N_V, F_N_CONCERNED = range(9)
 B_Q_OFFSET, B_Q_INV, B_V_INV, B_FORCE_SCALE, B_LENGTH_SCALE, B_LENGTH_OFFSET, B_VELOCITY_SCALE = range(9, 23, 2)
 assert (len(INT_SCALARS), len(FLOAT_SCALARS)) == (A_TRACKED_Q, B_Q_OFFSET)
-assert (A_CTRL_ROWS, B_VELOCITY_SCALE) == (A_TRACKED_Q + 2 * len(INT_ARRAYS) - 2, B_Q_OFFSET + 2 * len(FLOAT_ARRAYS) - 2)
+assert (A_CTRL_ROWS, B_VELOCITY_SCALE) == (A_TRACKED_Q + 2 * len(INT_ARRAYS) - 2,
+                                          B_Q_OFFSET + 2 * len(FLOAT_ARRAYS) - 2)
 
 
 def mjdata_view(data):
