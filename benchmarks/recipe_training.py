@@ -1,4 +1,5 @@
-"""Training env steps/s of real `mshuman train` stages (e2e, the `quick` recipe, one update per 64 env steps) on
+"""Training env steps/s of real `mshuman train` stages (e2e unless ``--method``, the `quick` recipe, one
+update per 64 env steps unless ``--env-steps-per-update``) on
 several worker and update settings, in one run: SB3's sample-then-update turns against overlapped updates.
 
     python benchmarks/recipe_training.py benchmarks/results/recipe-training-overlap-2core.json
@@ -31,6 +32,7 @@ ROWS = [  # (model, n_envs, n_workers, overlap_updates, update_threads)
     ("ms-human-700", 32, 2, True, 1),
     ("ms-human-700-locomotion", 16, 1, True, 1),  # fewer envs per worker: their MjData stay in cache
     ("ms-human-700-locomotion", 32, 1, True, 1),
+    ("ms-human-700", 8, 2, False, 0),  # the envs of the README's full-body u16 runs
 ]
 
 
@@ -43,6 +45,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rows", nargs="+", type=int, default=None, help="only these rows of ROWS (0-based)")
     p.add_argument("--single-steps", type=int, default=2000, help="env steps of each single-env measurement")
     p.add_argument("--label", default="this checkout", help="name of the version measured")
+    p.add_argument("--env-steps-per-update", type=int, default=64, help="k: one gradient step per k env steps")
+    p.add_argument("--method", default="e2e", help="the method of every row (its first stage's actions)")
+    p.add_argument("--matmul-dtype", default="float32", help="sac.matmul_dtype of every row: float32 | bfloat16")
     args = p.parse_args(argv)
 
     import mujoco
@@ -56,14 +61,16 @@ def main(argv: list[str] | None = None) -> int:
     out = json.loads(path.read_text()) if path.exists() else {
         "machine": {"cores": os.cpu_count(), "cpu": platform.processor() or platform.machine(),
                     "torch": torch.__version__, "mujoco": mujoco.__version__},
-        "note": "benchmarks/recipe_training.py: mshuman.bench.training.recipe_training_rate, e2e, quick recipe, "
-                "one update per 64 env steps; one run", "rows": []}
+        "note": "benchmarks/recipe_training.py: mshuman.bench.training.recipe_training_rate, quick recipe, "
+                "one update per env_steps_per_update env steps; one run", "rows": []}
     for i, (model, n_envs, workers, overlap, threads) in enumerate(rows, 1):
         steps = args.legs_steps if model.endswith("locomotion") else args.full_steps
         print(f"[{i}/{len(rows)}] {model}: {n_envs} envs on {workers} workers, overlap_updates={overlap}, "
               f"update_threads={threads}, {steps} env steps", file=sys.stderr, flush=True)
-        row = recipe_training_rate(model, n_envs=n_envs, n_workers=workers, env_steps_per_update=64, steps=steps,
-                                   overlap_updates=overlap, update_threads=threads, single_steps=args.single_steps)
+        row = recipe_training_rate(model, n_envs=n_envs, n_workers=workers,
+                                   env_steps_per_update=args.env_steps_per_update, steps=steps, method=args.method,
+                                   overlap_updates=overlap, update_threads=threads, single_steps=args.single_steps,
+                                   **({"matmul_dtype": args.matmul_dtype} if args.matmul_dtype != "float32" else {}))
         out["rows"].append({"version": args.label, "model": model, **row})
         print(f"    {args.label}: {row['training_env_steps_per_s']:.0f} env steps/s, one env {row['single_env_steps_per_s']:.0f}, "
               f"ratio {row['training_to_envs_ratio']:.2f}", file=sys.stderr, flush=True)

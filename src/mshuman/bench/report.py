@@ -63,7 +63,8 @@ def run_benchmarks(model: str | None = None, frame_skip: int = 10, seconds: floa
         costs = [update_cost(obs, act, (512, 300), "cpu", 256, updates=n_up),
                  update_cost(obs, act, (512, 300), "cpu", 256, fused=True, updates=n_up),
                  update_cost(obs, act, (512, 300), "cpu", 1024, updates=n_up),
-                 update_cost(obs, act, (512, 300), "cpu", 256, threads=1, updates=n_up)]
+                 update_cost(obs, act, (512, 300), "cpu", 256, threads=1, updates=n_up),
+                 update_cost(obs, act, (512, 300), "cpu", 256, updates=n_up, matmul_dtype="bfloat16")]
         torch.set_num_threads(os.cpu_count() or 1)
         if torch.cuda.is_available():
             costs += [update_cost(obs, act, (512, 300), "cuda", 256, updates=n_up),

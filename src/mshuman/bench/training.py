@@ -7,19 +7,24 @@ import time
 import numpy as np
 
 
-def _sac(env, net_arch, device: str, batch_size: int, fused: bool, buffer: int = 20_000):
+def _sac(env, net_arch, device: str, batch_size: int, fused: bool, buffer: int = 20_000,
+         matmul_dtype: str = "float32"):
     from stable_baselines3 import SAC
 
-    policy_kwargs = {"net_arch": {"pi": list(net_arch), "qf": list(net_arch)}}
+    from mshuman.training.policies import MlpPolicy
+
+    policy_kwargs = {"net_arch": {"pi": list(net_arch), "qf": list(net_arch)}, "matmul_dtype": matmul_dtype}
     if fused:
         policy_kwargs["optimizer_kwargs"] = {"fused": True}
-    return SAC("MlpPolicy", env, policy_kwargs=policy_kwargs, device=device, batch_size=batch_size,
+    return SAC(MlpPolicy, env, policy_kwargs=policy_kwargs, device=device, batch_size=batch_size,
                buffer_size=buffer, learning_starts=0, verbose=0)
 
 
 def update_cost(obs_size: int, act_size: int, net_arch=(512, 300), device: str = "cpu", batch_size: int = 256,
-                threads: int | None = None, fused: bool = False, updates: int = 30) -> dict:
-    """Seconds per SAC gradient step (actor + twin critics + entropy coefficient), replay filled at random."""
+                threads: int | None = None, fused: bool = False, updates: int = 30,
+                matmul_dtype: str = "float32") -> dict:
+    """Seconds per SAC gradient step (actor + twin critics + entropy coefficient), replay filled at random;
+    ``matmul_dtype``: the hidden layers' products (``SacConfig.matmul_dtype``, :mod:`mshuman.training.policies`)."""
     import gymnasium as gym
     import torch
 
@@ -36,7 +41,7 @@ def update_cost(obs_size: int, act_size: int, net_arch=(512, 300), device: str =
         def step(self, a):
             return np.zeros(obs_size, np.float32), 0.0, False, False, {}
 
-    model = _sac(Dummy(), net_arch, device, batch_size, fused)
+    model = _sac(Dummy(), net_arch, device, batch_size, fused, matmul_dtype=matmul_dtype)
     rng = np.random.default_rng(0)
     n = 5000
     obs = rng.uniform(-1, 1, (n, 1, obs_size)).astype(np.float32)
@@ -53,7 +58,7 @@ def update_cost(obs_size: int, act_size: int, net_arch=(512, 300), device: str =
         torch.cuda.synchronize()
     dt = (time.perf_counter() - t0) / updates
     return {"device": device, "net_arch": list(net_arch), "batch_size": batch_size, "fused_adam": fused,
-            "torch_threads": torch.get_num_threads(), "seconds_per_update": dt,
+            "matmul_dtype": matmul_dtype, "torch_threads": torch.get_num_threads(), "seconds_per_update": dt,
             "samples_per_s": batch_size / dt}
 
 
@@ -94,7 +99,8 @@ def sac_training_rate(model_name: str | None, frame_skip: int = 10, net_arch=(51
 
 def recipe_training_rate(model_name: str | None, n_envs: int = 16, n_workers: int = 2, env_steps_per_update: int = 64,
                          steps: int = 4000, method: str = "e2e", vec_env: str = "workers", overlap_updates: bool = False,
-                         update_threads: int | None = 0, single_steps: int = 2000, single_rounds: int = 2) -> dict:
+                         update_threads: int | None = 0, single_steps: int = 2000, single_rounds: int = 2,
+                         matmul_dtype: str = "float32") -> dict:
     """Env steps/s of a real ``mshuman train`` stage (the ``quick`` preset's recipe: ``n_envs`` envs on
     ``n_workers`` worker processes, VecNormalize, one gradient step per ``env_steps_per_update`` env steps),
     beside one env's own rate in the same call: ``training_to_envs_ratio`` = training rate / (``n_workers`` ×
@@ -114,7 +120,8 @@ def recipe_training_rate(model_name: str | None, n_envs: int = 16, n_workers: in
 
     ``overlap_updates``: each update runs while the workers compute the next vector step (the config field), so
     the serial bound no longer applies; the physics bound does. ``update_threads``: torch threads of the
-    updates (the config field; 0, the preset's, one per core). ``single_steps``: env steps of the single env's
+    updates (the config field; 0, the preset's, one per core). ``matmul_dtype``: the precision of the hidden
+    layers' products (``sac.matmul_dtype``). ``single_steps``: env steps of the single env's
     measurement.
     """
     import tempfile
@@ -129,7 +136,7 @@ def recipe_training_rate(model_name: str | None, n_envs: int = 16, n_workers: in
         **({"n_workers": n_workers} if vec_env == "workers" else {}),
         "sac.env_steps_per_update": env_steps_per_update, "sac.learning_starts": min(1000, steps // 4),
         "eval.freq": 10 ** 9, "eval.episodes": 1, "checkpoint_freq": 10 ** 9, "record.steps": 200,
-        "overlap_updates": bool(overlap_updates), "update_threads": update_threads,
+        "overlap_updates": bool(overlap_updates), "update_threads": update_threads, "sac.matmul_dtype": matmul_dtype,
         **({"model": model_name} if model_name else {})})
     def single_rates():
         return [compare_step_rates("mshuman/Walk-v0", steps=int(single_steps), model=model_name, seed=r,
@@ -148,7 +155,7 @@ def recipe_training_rate(model_name: str | None, n_envs: int = 16, n_workers: in
     physics = n_workers * metrics["env_steps"] / simulation_s if simulation_s > 0 else None
     return {"method": method, "vec_env": vec_env, "n_envs": n_envs, "n_workers": n_workers,
             "env_steps_per_update": env_steps_per_update, "overlap_updates": bool(overlap_updates),
-            "update_threads": cfg.update_thread_count(), "env_steps": stage["env_steps"],
+            "update_threads": cfg.update_thread_count(), "matmul_dtype": matmul_dtype, "env_steps": stage["env_steps"],
             "training_env_steps_per_s": rate, "single_env_steps_per_s": single, "single_env_rounds": rounds,
             "update_s_per_env_step": update_per_step, "serial_bound_env_steps_per_s": bound,
             "sampling_efficiency": rate / bound, "training_to_envs_ratio": rate / (n_workers * single),

@@ -152,17 +152,19 @@ def _mlp_params(n_in: int, hidden: list[int], n_out: int) -> int:
 
 def _build_sac(config, vec, budget: int, seed: int) -> TimedSAC:
     """SAC with the run's hyper-parameters (``config.sac``; the update schedule from the per-env-step ratio)."""
+    from mshuman.training.policies import MlpPolicy
     from mshuman.training.sac import learning_rate
 
     s = config.sac
     train_freq, gradient_steps = config.update_schedule()
     device_buffer = tensor_observations(vec)  # the warp backend's transitions: a replay buffer on SAC's device
     return TimedSAC(
-        "MlpPolicy", vec, learning_rate=learning_rate(s), buffer_size=int(min(s.buffer_size, budget + config.n_envs)),
+        MlpPolicy, vec, learning_rate=learning_rate(s), buffer_size=int(min(s.buffer_size, budget + config.n_envs)),
         learning_starts=s.learning_starts, batch_size=s.batch_size, tau=s.tau, gamma=s.gamma,
         train_freq=(train_freq, "step"), gradient_steps=gradient_steps, ent_coef=s.ent_coef,
         replay_buffer_class=DeviceReplayBuffer if device_buffer else None,
-        policy_kwargs={"net_arch": {"pi": list(s.net_arch_pi), "qf": list(s.net_arch_qf)}},
+        policy_kwargs={"net_arch": {"pi": list(s.net_arch_pi), "qf": list(s.net_arch_qf)},
+                       "matmul_dtype": s.matmul_dtype},
         seed=seed, device=config.device, verbose=0)
 
 

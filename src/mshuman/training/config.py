@@ -45,6 +45,7 @@ from mshuman.settings import AT_LEAST_ONE, FRACTION, NON_NEGATIVE, POSITIVE, che
 PRESETS = ("paper", "quick")
 VEC_ENVS = ("dummy", "subproc", "workers", "warp")  # how the training envs run (mshuman.training.envs.RunEnvs)
 LR_SCHEDULES = ("constant", "linear")
+MATMUL_DTYPES = ("float32", "bfloat16")  # SAC's hidden-layer products (mshuman.training.policies)
 
 
 @dataclass
@@ -69,6 +70,7 @@ class SacConfig:
     gradient_steps: int = 1  # gradient steps per update (-1: as many as env steps collected)
     env_steps_per_update: int | None = None  # k: one gradient step per k env steps (all envs); None: as above
     ent_coef: str | float = "auto"  # "auto" (learnt, from 1), "auto_0.1" (learnt, from 0.1) or a fixed value
+    matmul_dtype: str = "float32"  # float32 | bfloat16: the hidden layers' products (mshuman.training.policies)
 
 
 @dataclass
@@ -282,6 +284,9 @@ class TrainConfig:
             self.update_schedule()
         if self.sac.lr_schedule not in LR_SCHEDULES:
             raise MshumanError(f"sac.lr_schedule must be one of {', '.join(LR_SCHEDULES)}, got {self.sac.lr_schedule!r}")
+        if self.sac.matmul_dtype not in MATMUL_DTYPES:
+            raise MshumanError(f"sac.matmul_dtype must be one of {', '.join(MATMUL_DTYPES)}, got "
+                               f"{self.sac.matmul_dtype!r}")
         from mshuman.actions.base import EXCITATION_MAPPINGS
 
         if self.action_mapping not in EXCITATION_MAPPINGS:

@@ -1,0 +1,85 @@
+"""SAC's networks: stable-baselines3's ``MlpPolicy``, optionally with bfloat16 matrix products.
+
+:class:`MlpPolicy` is SB3's SAC ``MlpPolicy`` (``SACPolicy``) with one more keyword, ``matmul_dtype``
+(``SacConfig.matmul_dtype``):
+
+* ``"float32"`` — SB3's networks, unchanged.
+* ``"bfloat16"`` — every hidden layer of the actor and of both critics (and their targets) multiplies in
+  bfloat16: its input, weight and bias are rounded to bfloat16 for the product (8 significant bits, float32's
+  exponent range), the products are summed in float32 and the result, rounded to bfloat16, comes back as
+  float32. The weights themselves, their gradients, Adam's moments, the output layers (the actor's mean and
+  log-std, each critic's Q-value) and every loss stay float32, so Q-values and TD errors keep float32's
+  precision; what is rounded are hidden activations feeding a float32 output layer. CPUs with bfloat16
+  dot-product instructions (AVX512-BF16, AMX) and GPUs multiply bfloat16 at about twice float32's rate: on
+  this project's 2 cores (AMD EPYC, AVX512-BF16) a full-body gradient step took 1/1.7 of the float32 time
+  with the ``quick`` networks and 1/2.2 with the ``paper`` ones (``benchmarks/sac_update_precision.py``).
+
+Written by hand: SB3 builds its MLPs with ``nn.Linear`` and has no precision option, and ``torch.autocast``
+would also round the output layers (a Q-value near 300 to a step of 2). The bfloat16 layer is an
+``nn.Linear`` whose ``forward`` computes in bfloat16, so a model's parameters and files are the same in both
+precisions: a bfloat16-trained model loads and runs in float32 and the other way round (``matmul_dtype`` is
+one of the saved policy keywords, so ``SAC.load`` builds the precision it was trained with).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from stable_baselines3.sac.policies import SACPolicy
+from torch import nn
+
+from mshuman.errors import MshumanError
+from mshuman.training.config import MATMUL_DTYPES
+
+
+class BFloat16Linear(nn.Linear):
+    """``nn.Linear`` whose product is computed in bfloat16 and returned, rounded to bfloat16, as float32 (module
+    docstring)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        bias = None if self.bias is None else self.bias.to(torch.bfloat16)
+        return F.linear(x.to(torch.bfloat16), self.weight.to(torch.bfloat16), bias).to(x.dtype)
+
+
+def hidden_layers(net: nn.Module) -> list[nn.Linear]:
+    """The hidden ``nn.Linear`` layers of ``net``: those of each ``nn.Sequential`` inside it, except the one
+    that ends it (a critic's Q-value; SB3's actor MLP ends with an activation and keeps its output layers,
+    ``mu`` and ``log_std``, outside)."""
+    layers = []
+    for seq in (m for m in net.modules() if isinstance(m, nn.Sequential)):
+        children = list(seq)
+        layers += [m for i, m in enumerate(children)
+                   if isinstance(m, nn.Linear) and not (i == len(children) - 1)]
+    return layers
+
+
+def set_matmul_dtype(net: nn.Module, dtype: str) -> nn.Module:
+    """``net`` with its hidden layers (:func:`hidden_layers`) computing in ``dtype`` (in place; returned)."""
+    if dtype not in MATMUL_DTYPES:
+        raise MshumanError(f"sac.matmul_dtype must be one of {', '.join(MATMUL_DTYPES)}, got {dtype!r}")
+    cls = BFloat16Linear if dtype == "bfloat16" else nn.Linear
+    for layer in hidden_layers(net):
+        layer.__class__ = cls  # same parameters and state_dict keys; only the forward differs
+    return net
+
+
+class MlpPolicy(SACPolicy):
+    """SB3's SAC ``MlpPolicy`` with ``matmul_dtype`` (module docstring)."""
+
+    def __init__(self, *args, matmul_dtype: str = "float32", **kwargs):
+        if matmul_dtype not in MATMUL_DTYPES:
+            raise MshumanError(f"sac.matmul_dtype must be one of {', '.join(MATMUL_DTYPES)}, got {matmul_dtype!r}")
+        self.matmul_dtype = matmul_dtype  # read by make_actor/make_critic, which SACPolicy.__init__ calls
+        super().__init__(*args, **kwargs)
+
+    def make_actor(self, features_extractor=None):
+        return set_matmul_dtype(super().make_actor(features_extractor), self.matmul_dtype)
+
+    def make_critic(self, features_extractor=None):
+        return set_matmul_dtype(super().make_critic(features_extractor), self.matmul_dtype)
+
+    def _get_constructor_parameters(self) -> dict:
+        return {**super()._get_constructor_parameters(), "matmul_dtype": self.matmul_dtype}
+
+
+__all__ = ["MATMUL_DTYPES", "BFloat16Linear", "MlpPolicy", "hidden_layers", "set_matmul_dtype"]
