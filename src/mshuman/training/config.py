@@ -45,7 +45,6 @@ from mshuman.settings import AT_LEAST_ONE, FRACTION, NON_NEGATIVE, POSITIVE, che
 PRESETS = ("paper", "quick")
 VEC_ENVS = ("dummy", "subproc", "workers", "warp")  # how the training envs run (mshuman.training.envs.RunEnvs)
 LR_SCHEDULES = ("constant", "linear")
-MATMUL_DTYPES = ("float32", "bfloat16")  # SAC's hidden-layer products (mshuman.training.policies)
 
 
 @dataclass
@@ -284,6 +283,8 @@ class TrainConfig:
             self.update_schedule()
         if self.sac.lr_schedule not in LR_SCHEDULES:
             raise MshumanError(f"sac.lr_schedule must be one of {', '.join(LR_SCHEDULES)}, got {self.sac.lr_schedule!r}")
+        from mshuman.training.policies import MATMUL_DTYPES
+
         if self.sac.matmul_dtype not in MATMUL_DTYPES:
             raise MshumanError(f"sac.matmul_dtype must be one of {', '.join(MATMUL_DTYPES)}, got "
                                f"{self.sac.matmul_dtype!r}")

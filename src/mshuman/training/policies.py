@@ -29,7 +29,8 @@ from stable_baselines3.sac.policies import SACPolicy
 from torch import nn
 
 from mshuman.errors import MshumanError
-from mshuman.training.config import MATMUL_DTYPES
+
+MATMUL_DTYPES = ("float32", "bfloat16")  # SacConfig.matmul_dtype
 
 
 class BFloat16Linear(nn.Linear):
