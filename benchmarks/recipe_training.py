@@ -70,6 +70,7 @@ def main(argv: list[str] | None = None) -> int:
         row = recipe_training_rate(model, n_envs=n_envs, n_workers=workers,
                                    env_steps_per_update=args.env_steps_per_update, steps=steps, method=args.method,
                                    overlap_updates=overlap, update_threads=threads, single_steps=args.single_steps,
+                                   # float32 passes nothing, so versions before the option (--label) run too
                                    **({"matmul_dtype": args.matmul_dtype} if args.matmul_dtype != "float32" else {}))
         out["rows"].append({"version": args.label, "model": model, **row})
         print(f"    {args.label}: {row['training_env_steps_per_s']:.0f} env steps/s, one env {row['single_env_steps_per_s']:.0f}, "

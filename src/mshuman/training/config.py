@@ -283,11 +283,9 @@ class TrainConfig:
             self.update_schedule()
         if self.sac.lr_schedule not in LR_SCHEDULES:
             raise MshumanError(f"sac.lr_schedule must be one of {', '.join(LR_SCHEDULES)}, got {self.sac.lr_schedule!r}")
-        from mshuman.training.policies import MATMUL_DTYPES
+        from mshuman.training.policies import check_matmul_dtype
 
-        if self.sac.matmul_dtype not in MATMUL_DTYPES:
-            raise MshumanError(f"sac.matmul_dtype must be one of {', '.join(MATMUL_DTYPES)}, got "
-                               f"{self.sac.matmul_dtype!r}")
+        check_matmul_dtype(self.sac.matmul_dtype)
         from mshuman.actions.base import EXCITATION_MAPPINGS
 
         if self.action_mapping not in EXCITATION_MAPPINGS:

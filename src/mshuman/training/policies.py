@@ -33,6 +33,13 @@ from mshuman.errors import MshumanError
 MATMUL_DTYPES = ("float32", "bfloat16")  # SacConfig.matmul_dtype
 
 
+def check_matmul_dtype(dtype) -> str:
+    """``dtype`` when it is one of :data:`MATMUL_DTYPES`, else a :class:`MshumanError` naming the setting."""
+    if dtype not in MATMUL_DTYPES:
+        raise MshumanError(f"sac.matmul_dtype must be one of {', '.join(MATMUL_DTYPES)}, got {dtype!r}")
+    return dtype
+
+
 class BFloat16Linear(nn.Linear):
     """``nn.Linear`` whose product is computed in bfloat16 and returned, rounded to bfloat16, as float32 (module
     docstring)."""
@@ -46,19 +53,13 @@ def hidden_layers(net: nn.Module) -> list[nn.Linear]:
     """The hidden ``nn.Linear`` layers of ``net``: those of each ``nn.Sequential`` inside it, except the one
     that ends it (a critic's Q-value; SB3's actor MLP ends with an activation and keeps its output layers,
     ``mu`` and ``log_std``, outside)."""
-    layers = []
-    for seq in (m for m in net.modules() if isinstance(m, nn.Sequential)):
-        children = list(seq)
-        layers += [m for i, m in enumerate(children)
-                   if isinstance(m, nn.Linear) and not (i == len(children) - 1)]
-    return layers
+    return [m for seq in net.modules() if isinstance(seq, nn.Sequential)
+            for m in list(seq)[:-1] if isinstance(m, nn.Linear)]
 
 
 def set_matmul_dtype(net: nn.Module, dtype: str) -> nn.Module:
     """``net`` with its hidden layers (:func:`hidden_layers`) computing in ``dtype`` (in place; returned)."""
-    if dtype not in MATMUL_DTYPES:
-        raise MshumanError(f"sac.matmul_dtype must be one of {', '.join(MATMUL_DTYPES)}, got {dtype!r}")
-    cls = BFloat16Linear if dtype == "bfloat16" else nn.Linear
+    cls = BFloat16Linear if check_matmul_dtype(dtype) == "bfloat16" else nn.Linear
     for layer in hidden_layers(net):
         layer.__class__ = cls  # same parameters and state_dict keys; only the forward differs
     return net
@@ -68,9 +69,7 @@ class MlpPolicy(SACPolicy):
     """SB3's SAC ``MlpPolicy`` with ``matmul_dtype`` (module docstring)."""
 
     def __init__(self, *args, matmul_dtype: str = "float32", **kwargs):
-        if matmul_dtype not in MATMUL_DTYPES:
-            raise MshumanError(f"sac.matmul_dtype must be one of {', '.join(MATMUL_DTYPES)}, got {matmul_dtype!r}")
-        self.matmul_dtype = matmul_dtype  # read by make_actor/make_critic, which SACPolicy.__init__ calls
+        self.matmul_dtype = check_matmul_dtype(matmul_dtype)  # read by make_actor/make_critic, which SACPolicy.__init__ calls
         super().__init__(*args, **kwargs)
 
     def make_actor(self, features_extractor=None):
@@ -83,4 +82,4 @@ class MlpPolicy(SACPolicy):
         return {**super()._get_constructor_parameters(), "matmul_dtype": self.matmul_dtype}
 
 
-__all__ = ["MATMUL_DTYPES", "BFloat16Linear", "MlpPolicy", "hidden_layers", "set_matmul_dtype"]
+__all__ = ["MATMUL_DTYPES", "BFloat16Linear", "MlpPolicy", "check_matmul_dtype", "hidden_layers", "set_matmul_dtype"]
