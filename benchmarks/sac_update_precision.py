@@ -26,6 +26,17 @@ SIZES = [  # (label, observations, actions)
 NETS = [(256, 256), (512, 300)]
 
 
+def cpu_name() -> str:
+    """The CPU's model name as Linux reports it (``platform.processor()`` is empty there)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("out", help="JSON file to write")
@@ -39,8 +50,11 @@ def main(argv: list[str] | None = None) -> int:
 
     from mshuman.bench.training import update_cost
 
-    out = {"machine": {"cores": os.cpu_count(), "cpu": platform.processor() or platform.machine(),
-                       "torch": torch.__version__},
+    from mshuman.training.policies import native_bfloat16
+
+    out = {"machine": {"cores": os.cpu_count(), "cpu": cpu_name(), "torch": torch.__version__,
+                       "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+                       "bfloat16_instructions": native_bfloat16("cpu")},
            "note": "benchmarks/sac_update_precision.py: update_cost, batch 256, float32 and bfloat16 alternating",
            "rows": []}
     for label, obs, act in SIZES:

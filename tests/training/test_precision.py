@@ -8,11 +8,13 @@ import torch
 from stable_baselines3 import SAC
 from stable_baselines3.common.vec_env import DummyVecEnv
 from torch import nn
+from training_helpers import tiny_config
 
 from mshuman.errors import MshumanError
-from mshuman.training import TrainConfig, apply_overrides
+from mshuman.training import TrainConfig, apply_overrides, train
 from mshuman.training.algorithms import algorithm
-from mshuman.training.policies import BFloat16Linear, MlpPolicy, hidden_layers, set_matmul_dtype
+from mshuman.training.policies import (BFloat16Linear, MlpPolicy, hidden_layers, matmul_dtype_warning, native_bfloat16,
+                                       set_matmul_dtype)
 
 
 def _bf16(t: torch.Tensor) -> torch.Tensor:
@@ -93,3 +95,36 @@ def test_the_run_builds_the_configured_precision_and_refuses_an_unknown_one():
         apply_overrides(TrainConfig(), {"sac.matmul_dtype": "float16"}).validate()
     with pytest.raises(MshumanError, match="sac.matmul_dtype"):
         MlpPolicy(vec.observation_space, vec.action_space, lambda _: 1e-3, matmul_dtype="half")
+
+
+@pytest.mark.parametrize("avx512_bf16, amx, native", [(False, False, False), (True, False, True), (False, True, True)])
+def test_bfloat16_on_a_cpu_without_its_instructions_is_kept_and_logged_with_the_fix(monkeypatch, avx512_bf16, amx,
+                                                                                   native):
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: avx512_bf16, raising=False)
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: amx, raising=False)
+    assert native_bfloat16("cpu") is native
+    line = matmul_dtype_warning("bfloat16", "cpu")
+    if native:
+        assert line is None
+    else:
+        assert "sac.matmul_dtype=bfloat16" in line and "sac.matmul_dtype=float32" in line and "AVX512-BF16" in line
+    assert matmul_dtype_warning("float32", "cpu") is None  # float32 is never slow for want of instructions
+    with pytest.raises(MshumanError, match="sac.matmul_dtype"):
+        matmul_dtype_warning("float16", "cpu")
+
+
+def test_native_bfloat16_is_unknown_when_torch_has_no_probe(monkeypatch):
+    monkeypatch.delattr(torch.cpu, "_is_avx512_bf16_supported", raising=False)
+    monkeypatch.delattr(torch.cpu, "_is_amx_tile_supported", raising=False)
+    assert native_bfloat16("cpu") is None
+    assert matmul_dtype_warning("bfloat16", "cpu") is None  # no line on a guess
+
+
+def test_a_run_in_bfloat16_on_such_a_cpu_says_so_in_its_log_and_keeps_the_choice(tmp_path, monkeypatch):
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False, raising=False)
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False, raising=False)
+    run = tmp_path / "run"
+    train(tiny_config("walk", "e2e", **{"sac.matmul_dtype": "bfloat16", "device": "cpu"}), run, progress=False,
+          time_limit_s=1e-9)  # stops before the first stage: the session's start is what is looked at
+    assert "this CPU has no bfloat16 instructions" in (run / "train.log").read_text()
+    assert TrainConfig.load(run / "config.json").sac.matmul_dtype == "bfloat16"

@@ -11,8 +11,10 @@
   log-std, each critic's Q-value) and every loss stay float32, so Q-values and TD errors keep float32's
   precision; what is rounded are hidden activations feeding a float32 output layer. CPUs with bfloat16
   dot-product instructions (AVX512-BF16, AMX) and GPUs multiply bfloat16 at about twice float32's rate: on
-  this project's 2 cores (AMD EPYC, AVX512-BF16) a full-body gradient step took 1/1.7 of the float32 time
-  with the ``quick`` networks and 1/2.2 with the ``paper`` ones (``benchmarks/sac_update_precision.py``).
+  2 cores of an AMD EPYC with AVX512-BF16 a full-body gradient step took 1/1.7 of the float32 time with the
+  ``quick`` networks and 1/2.2 with the ``paper`` ones (``benchmarks/sac_update_precision.py``). A CPU
+  without them (AVX2 only) emulates bfloat16 and is far slower: 7-14x the float32 time on 2 AVX2 cores of
+  an EPYC of the previous generation. :func:`matmul_dtype_warning` says so when a run starts on such a CPU.
 
 Written by hand: SB3 builds its MLPs with ``nn.Linear`` and has no precision option, and ``torch.autocast``
 would also round the output layers (a Q-value near 300 to a step of 2). The bfloat16 layer is an
@@ -38,6 +40,35 @@ def check_matmul_dtype(dtype) -> str:
     if dtype not in MATMUL_DTYPES:
         raise MshumanError(f"sac.matmul_dtype must be one of {', '.join(MATMUL_DTYPES)}, got {dtype!r}")
     return dtype
+
+
+def native_bfloat16(device) -> bool | None:
+    """Whether the torch ``device`` (``"cpu"``, ``"cuda"``, ``"cuda:N"``, ``"auto"``: the GPU when there is one)
+    multiplies bfloat16 in hardware: a CUDA GPU that torch says supports it, a CPU with AVX512-BF16 or AMX
+    tiles. ``None`` when torch cannot tell (MPS, a torch without these probes)."""
+    from stable_baselines3.common.utils import get_device
+
+    device = get_device(device)
+    if device.type == "cuda":
+        return bool(torch.cuda.is_bf16_supported())
+    if device.type != "cpu":
+        return None
+    probes = [getattr(torch.cpu, name, None) for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")]
+    if not any(probes):
+        return None
+    return any(bool(probe()) for probe in probes if probe is not None)
+
+
+def matmul_dtype_warning(dtype: str, device) -> str | None:
+    """A line for the run's log when ``dtype`` is ``"bfloat16"`` and ``device`` has no bfloat16 instructions
+    (:func:`native_bfloat16` False), else ``None``. The choice is kept: it is the user's, and a bfloat16
+    model trained elsewhere resumes here; the line says what it costs and how to change it."""
+    if check_matmul_dtype(dtype) != "bfloat16" or native_bfloat16(device) is not False:
+        return None
+    return (f"sac.matmul_dtype=bfloat16 on {device}: this CPU has no bfloat16 instructions (AVX512-BF16, AMX), "
+            "so torch emulates the products, 7-14x slower than float32 on AVX2 cores "
+            "(benchmarks/results/sac-update-precision-avx2-2core.json); set sac.matmul_dtype=float32 for a new "
+            "run here")
 
 
 class BFloat16Linear(nn.Linear):
@@ -82,4 +113,5 @@ class MlpPolicy(SACPolicy):
         return {**super()._get_constructor_parameters(), "matmul_dtype": self.matmul_dtype}
 
 
-__all__ = ["MATMUL_DTYPES", "BFloat16Linear", "MlpPolicy", "check_matmul_dtype", "hidden_layers", "set_matmul_dtype"]
+__all__ = ["MATMUL_DTYPES", "BFloat16Linear", "MlpPolicy", "check_matmul_dtype", "hidden_layers", "matmul_dtype_warning",
+           "native_bfloat16", "set_matmul_dtype"]

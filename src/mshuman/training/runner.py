@@ -43,6 +43,7 @@ from mshuman.training.algorithms import algorithm
 from mshuman.training.config import TrainConfig
 from mshuman.training.envs import RunEnvs
 from mshuman.training.methods import METHODS, Stage, stage_budget
+from mshuman.training.policies import matmul_dtype_warning
 from mshuman.training.evaluation import evaluate_baselines, evaluate_episodes, record_activations
 from mshuman.training.rundir import RunDirectory
 from mshuman.training.sac import (
@@ -297,6 +298,8 @@ class _Trainer:
                         dynamic_ncols=True, file=sys.stderr, desc=f"{cfg.method} {cfg.task}")
         self.say(f"session {self.session}: {cfg.method} on {cfg.task} ({cfg.gym_id}), preset {cfg.preset}, "
                  f"M = {cfg.collect_steps}, N = {cfg.train_steps}, seed {cfg.seed}")
+        if (slow := matmul_dtype_warning(cfg.sac.matmul_dtype, cfg.device)) is not None:
+            self.say(slow)
         task = self.envs.eval_task().unwrapped
         asked = sum(stage_budget(s, int(cfg.collect_steps), int(cfg.train_steps)) for s in self.method.stages)
         rounded = f" (rounded up from {asked} to whole rollouts of {cfg.update_schedule()[0] * cfg.n_envs})" \
