@@ -57,10 +57,10 @@ class EnvRunner:
         self.n = 0
 
     def run(self, duration: float) -> tuple[int, float]:
-        """Step for ``duration`` seconds; return (env steps, wall seconds)."""
+        """Step for ``duration`` seconds, one step at least; return (env steps, wall seconds)."""
         n, t0 = 0, time.perf_counter()
         env, actions = self.env, self.actions
-        while time.perf_counter() - t0 < duration:
+        while n == 0 or time.perf_counter() - t0 < duration:
             _, _, term, trunc, _ = env.step(actions[(self.n + n) % len(actions)])
             n += 1
             if term or trunc:
@@ -76,7 +76,9 @@ class EnvRunner:
         no parts to time), so the shares are those of that path.
         """
         base = self.base
-        totals: dict[str, float] = {}
+        # every part is reported, 0 when the window called it not once (the reference is queried at episode
+        # starts and every 64 steps: a few slow steps may hold neither)
+        totals: dict[str, float] = {"physics": 0.0, **{key: 0.0 for _, _, key in base.STEP_PHASES}}
         compiled, base.compiled_step = base.compiled_step, False
         with _timed(mujoco, "mj_step", totals, "physics"):
             stack = [_timed(getattr(base, path) if path else base, m, totals, key) for path, m, key in base.STEP_PHASES]
