@@ -63,12 +63,16 @@ def matmul_dtype_warning(dtype: str, device) -> str | None:
     """A line for the run's log when ``dtype`` is ``"bfloat16"`` and ``device`` has no bfloat16 instructions
     (:func:`native_bfloat16` False), else ``None``. The choice is kept: it is the user's, and a bfloat16
     model trained elsewhere resumes here; the line says what it costs and how to change it."""
+    from stable_baselines3.common.utils import get_device
+
     if check_matmul_dtype(dtype) != "bfloat16" or native_bfloat16(device) is not False:
         return None
+    fix = "set sac.matmul_dtype=float32 for a new run here"
+    if get_device(device).type == "cuda":
+        return f"sac.matmul_dtype=bfloat16 on {device}: torch reports no bfloat16 support on this GPU; {fix}"
     return (f"sac.matmul_dtype=bfloat16 on {device}: this CPU has no bfloat16 instructions (AVX512-BF16, AMX), "
             "so torch emulates the products, 7-14x slower than float32 on AVX2 cores "
-            "(benchmarks/results/sac-update-precision-avx2-2core.json); set sac.matmul_dtype=float32 for a new "
-            "run here")
+            f"(benchmarks/results/sac-update-precision-avx2-2core.json); {fix}")
 
 
 class BFloat16Linear(nn.Linear):
