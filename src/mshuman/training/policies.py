@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
+from stable_baselines3.common.utils import get_device
 from stable_baselines3.sac.policies import SACPolicy
 from torch import nn
 
@@ -46,25 +47,20 @@ def native_bfloat16(device) -> bool | None:
     """Whether the torch ``device`` (``"cpu"``, ``"cuda"``, ``"cuda:N"``, ``"auto"``: the GPU when there is one)
     multiplies bfloat16 in hardware: a CUDA GPU that torch says supports it, a CPU with AVX512-BF16 or AMX
     tiles. ``None`` when torch cannot tell (MPS, a torch without these probes)."""
-    from stable_baselines3.common.utils import get_device
-
     device = get_device(device)
     if device.type == "cuda":
         return bool(torch.cuda.is_bf16_supported())
     if device.type != "cpu":
         return None
-    probes = [getattr(torch.cpu, name, None) for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")]
-    if not any(probes):
-        return None
-    return any(bool(probe()) for probe in probes if probe is not None)
+    probes = [getattr(torch.cpu, name) for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
+              if hasattr(torch.cpu, name)]
+    return any(bool(probe()) for probe in probes) if probes else None
 
 
 def matmul_dtype_warning(dtype: str, device) -> str | None:
     """A line for the run's log when ``dtype`` is ``"bfloat16"`` and ``device`` has no bfloat16 instructions
     (:func:`native_bfloat16` False), else ``None``. The choice is kept: it is the user's, and a bfloat16
     model trained elsewhere resumes here; the line says what it costs and how to change it."""
-    from stable_baselines3.common.utils import get_device
-
     if check_matmul_dtype(dtype) != "bfloat16" or native_bfloat16(device) is not False:
         return None
     fix = "set sac.matmul_dtype=float32 for a new run here"
