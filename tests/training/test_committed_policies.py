@@ -22,3 +22,26 @@ def test_a_committed_policy_beats_passive_and_random_on_the_same_episodes(name, 
     assert res["return_mean"] > factor * base["passive"]["return_mean"] > factor * base["random"]["return_mean"]
     assert res["length_mean"] > factor * base["passive"]["length_mean"]
     env.close()
+
+
+def test_eval_prints_the_score_card_of_a_committed_policy(ms_human_dir, monkeypatch, capsys):
+    import json
+
+    from mshuman.cli import main
+
+    monkeypatch.setenv("MSHUMAN_HOME", str(ms_human_dir))
+    assert main(["eval", str(POLICIES / "legs-walk-tsht"), "--episodes", "1", "--seed", "7", "--seconds", "2",
+                 "--no-progress", "--json"]) == 0
+    card = json.loads(capsys.readouterr().out)["scorecard"]
+    assert card["seeds"] == [7] and card["selection_seeds"] == list(range(100_000, 100_005))
+    assert {"speed_mps", "stride_m"} <= set(card["reference"])
+    keys = {"upright_s_mean", "upright_s_min", "episodes_upright_full", "distance_m", "speed_mps", "gait_cycles_mean",
+            "stride_m", "sagittal_rms_deg", "trunk_tilt_deg"}
+    for setting in ("task_settings", "fall_only"):
+        for name in ("policy", "passive", "random"):
+            assert keys <= set(card[setting][name]) and set(card[setting][name]["sagittal_rms_deg"]) == {"hip", "knee", "ankle"}
+    fall_only = card["fall_only"]
+    assert fall_only["episode_s"] == pytest.approx(2.0)  # --seconds: the fall-only episode length
+    assert fall_only["policy"]["upright_s_mean"] > fall_only["passive"]["upright_s_mean"]
+    assert fall_only["policy"]["ended"]["tracking"] == 0  # only the fall test ends a fall-only episode
+    assert main(["eval", str(POLICIES / "legs-walk-tsht"), "--seed", "99998", "--episodes", "5"]) == 2  # the run's own

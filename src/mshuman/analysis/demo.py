@@ -20,6 +20,7 @@ from mshuman.errors import MshumanError
 
 DEMO_JOINTS = ("hip_flexion", "knee_angle", "ankle_angle")
 DEMO_MODEL = "ms-human-700-locomotion"  # the demo's model when no model is named and its files are found
+DEMO_CARD_SECONDS = 10.0  # the fall-test-only episodes of the demo's score card, s
 
 
 def plot_joint_angles(episode: dict, model: mujoco.MjModel, joint_names: dict[str, str], path: str | Path,
@@ -71,11 +72,10 @@ def run_demo(out: str | Path = "mshuman-demo", *, model: str | None = None, mode
     from mshuman.analysis.comparison import load_run, plot_learning_curves
     from mshuman.models.rendering import rendering_problem
     from mshuman.training.config import apply_overrides, preset
-    from mshuman.training.evaluation import evaluate_episodes, load_policy
-    from mshuman.training.runner import train
-
+    from mshuman.analysis.scorecard import evaluate_with_card
     from mshuman.models.registry import locate
-    from mshuman.training.evaluation import evaluate_baselines, task_of
+    from mshuman.training.evaluation import load_policy
+    from mshuman.training.runner import train
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -93,10 +93,10 @@ def run_demo(out: str | Path = "mshuman-demo", *, model: str | None = None, mode
     if no_video:  # said before the minutes of training: everything else is made, the video is not
         print(f"demo: no video: {no_video}", file=sys.stderr)
     metrics = train(cfg, run_dir, force=(run_dir / "config.json").is_file(), progress=progress)
-    print(f"demo: evaluating ({episodes} deterministic episodes) ...", file=sys.stderr)
+    print(f"demo: the score card ({episodes} deterministic episodes per policy and setting) ...", file=sys.stderr)
+    evaluation = evaluate_with_card(run_dir, episodes=episodes, seed=0, seconds=DEMO_CARD_SECONDS, progress=progress)
+    baselines = evaluation["baselines"]
     env, predict = load_policy(run_dir)
-    evaluation = evaluate_episodes(env, predict, episodes, seed=0)
-    baselines = evaluate_baselines(task_of(env), episodes, seed=0)
     curve = plot_learning_curves([load_run(run_dir)], out / "learning_curve.png")
     base = env.unwrapped
     video, video_s, eps = demo_video(env, predict, out / "demo.mp4", video_seconds, can_render=not no_video)
@@ -110,6 +110,7 @@ def run_demo(out: str | Path = "mshuman-demo", *, model: str | None = None, mode
         "max_eval_return": metrics["max_eval_return"], "final_eval_return": metrics["final_eval_return"],
         "evaluation": {k: evaluation[k] for k in ("returns", "lengths", "tracking_rms", "return_mean")},
         "baselines": {k: {m: b[m] for m in ("returns", "lengths", "return_mean")} for k, b in baselines.items()},
+        "scorecard": evaluation["scorecard"],
         "learning_curve": str(curve), "joint_angles": str(joints), "video": str(video) if video else None,
         "video_seconds": video_s, "no_video": no_video, "metrics": str(run_dir / "metrics.json"),
         "tensorboard": str(run_dir / "train" / "tb"),
@@ -140,14 +141,19 @@ def demo_video(env, predict, path: Path, seconds: float, can_render: bool = True
 
 def print_summary(summary: dict) -> None:
     """Where everything is, for the user."""
+    from mshuman.analysis.scorecard import format_card
+
     ev = summary["evaluation"]
+    best = summary["max_eval_return"]
     lines = [
         (f"mshuman demo: TSHT on Walk with {summary['model']} ({summary['env_steps']} env steps, "
         f"{summary['wall_time_s']:.0f} s)"),
         (f"  evaluation: return {np.mean(ev['returns']):.2f} over {len(ev['returns'])} episodes "
-        f"(lengths {', '.join(map(str, ev['lengths']))} steps); best during training {summary['max_eval_return']:.2f}"),
+        f"(lengths {', '.join(map(str, ev['lengths']))} steps); best during training "
+        f"{'none yet' if best is None else f'{best:.2f}'}"),
         *(f"  {name:>10}: return {b['return_mean']:.2f} (lengths {', '.join(map(str, b['lengths']))} steps), "
           "same episodes" for name, b in summary["baselines"].items()),
+        *(format_card(summary["scorecard"]) if summary.get("scorecard") else []),
         f"  run directory   {summary['run']}   (config, models, metrics.json, eval.csv, train.log)",
         f"  learning curve  {summary['learning_curve']}",
         f"  joint angles    {summary['joint_angles']}",

@@ -175,13 +175,17 @@ def report_markdown(result: AnalysisResult, files: dict[str, Path], meta: dict) 
     return "\n".join(lines) + "\n"
 
 
+ENDED_BY = {"time": "time limit", "fall": "fall (pelvis height)", "tracking": "tracking limit",
+            "diverged": "divergence"}  # the report's words for mshuman.training.evaluation.END_REASONS
+
+
 def _episode_lines(rows: list[dict]) -> list[str]:
     assisted = any("assist_bw_mean" in r for r in rows)
     extra = (" root assist, mean / peak (% BW) |", "---:|") if assisted else ("", "")
     lines = ["| episode | duration (s) | steps | gait cycles | return | ended by |" + extra[0],
              "|---:|---:|---:|---:|---:|---|" + extra[1]]
     for k, r in enumerate(rows):
-        ended = {True: "fall / divergence", False: "time limit"}.get(r.get("terminated"), "–")
+        ended = ENDED_BY.get(r.get("end")) or {True: "fall / divergence", False: "time limit"}.get(r.get("terminated"), "–")
         assist = ""
         if assisted:
             assist = (f" {100 * r['assist_bw_mean']:.0f} / {100 * r['assist_bw_peak']:.0f} |" if "assist_bw_mean" in r

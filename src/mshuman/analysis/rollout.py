@@ -35,6 +35,7 @@ class Rollout:
         contact: (T, 2) bool, foot on the ground, columns (right, left).
         pelvis_pos: (T, 3) world position of the pelvis, m (z up).
         foot_pos: (T, 2, 3) world position of the right and left foot (calcaneus) bodies, m; optional.
+        torso_pos: (T, 3) world position of the profile's torso body, m; optional (trunk tilt).
         act: (T, n) muscle activations in [0, 1]; optional.
         ctrl: (T, n) muscle excitations in [0, 1]; optional. Columns of both: see ``Layout.columns``.
         ref_qpos: (T, nq) the reference the policy tracked at the same times; optional.
@@ -59,6 +60,7 @@ class Rollout:
     reward_terms: dict[str, np.ndarray] = field(default_factory=dict)
     foot_force: np.ndarray | None = None
     assist: np.ndarray | None = None
+    torso_pos: np.ndarray | None = None
     label: str = "simulation"
     episode: dict = field(default_factory=dict)
 
@@ -71,7 +73,7 @@ class Rollout:
         if n < 2 or np.any(np.diff(self.time) <= 0):
             raise MshumanError(f"rollout {self.label!r}: time must increase over at least 2 steps")
         checks = {"qpos": (self.qpos, 2), "contact": (self.contact, 2), "pelvis_pos": (self.pelvis_pos, 2)}
-        for name in ("foot_pos", "act", "ctrl", "qvel", "ref_qpos", "reward", "foot_force", "assist"):
+        for name in ("foot_pos", "act", "ctrl", "qvel", "ref_qpos", "reward", "foot_force", "assist", "torso_pos"):
             value = getattr(self, name)
             if value is not None:
                 value = np.asarray(value, dtype=float)
@@ -119,7 +121,7 @@ class Rollout:
         qpos = np.asarray(qpos, dtype=float)
         if qpos.ndim != 2 or qpos.shape[1] != model.nq:
             raise MshumanError(f"rollout qpos has shape {qpos.shape}; the model has nq = {model.nq}")
-        pelvis, feet = body_positions(model, profile, qpos)
+        pelvis, feet, torso = _trunk_and_feet(model, profile, qpos)
         contact = pick("foot_contact", "contact", "contacts")
         if contact is None:
             contact = geometric_contact(model, profile, qpos)
@@ -131,7 +133,7 @@ class Rollout:
             ref = None  # the task had no reference (rows of NaN)
         episode = {k: steps[k] for k in ("return", "length", "terminated", "seed") if k in steps}
         return cls(time=time, qpos=qpos, contact=np.asarray(contact, dtype=bool), pelvis_pos=pelvis, foot_pos=feet,
-                   act=pick("act"), ctrl=pick("ctrl"), qvel=pick("qvel"),
+                   torso_pos=torso, act=pick("act"), ctrl=pick("ctrl"), qvel=pick("qvel"),
                    ref_qpos=ref, reward=pick("reward", "rewards"), assist=pick("assist_force"),
                    foot_force=pick("foot_force"),
                    reward_terms=terms, label=label, episode=episode)
@@ -216,16 +218,31 @@ def _body_id(model: mujoco.MjModel, profile: Profile, role: str, fallback: str) 
     return bid
 
 
-def body_positions(model: mujoco.MjModel, profile: Profile, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World positions (m) of the pelvis, (T, 3), and the right and left foot bodies, (T, 2, 3), from qpos."""
-    ids = [_body_id(model, profile, "pelvis", "pelvis"), _body_id(model, profile, "foot_r", "calcn_r"),
-           _body_id(model, profile, "foot_l", "calcn_l")]
+def key_body_positions(model: mujoco.MjModel, profile: Profile, qpos: np.ndarray,
+                       roles: tuple[str, ...]) -> np.ndarray:
+    """World positions (m), (T, len(roles), 3), of the profile's key bodies ``roles`` (``pelvis``, ``torso``,
+    ``foot_r`` ...: :data:`~mshuman.models.profile.KEY_BODY_ROLES`) from qpos (forward kinematics)."""
+    fallback = {"pelvis": "pelvis", "foot_r": "calcn_r", "foot_l": "calcn_l"}
+    ids = [_body_id(model, profile, role, fallback.get(role, role)) for role in roles]
     data = mujoco.MjData(model)
-    out = np.empty((len(qpos), 3, 3))
+    out = np.empty((len(qpos), len(ids), 3))
     for k, q in enumerate(qpos):
         data.qpos[:] = q
         mujoco.mj_kinematics(model, data)
         out[k] = data.xpos[ids]
+    return out
+
+
+def _trunk_and_feet(model: mujoco.MjModel, profile: Profile, qpos: np.ndarray):
+    """Pelvis (T, 3), feet (T, 2, 3) and torso (T, 3) positions; the torso None where the profile has none."""
+    has_torso = "torso" in profile.key_bodies
+    out = key_body_positions(model, profile, qpos, ("pelvis", "foot_r", "foot_l") + (("torso",) if has_torso else ()))
+    return out[:, 0], out[:, 1:3], (out[:, 3] if has_torso else None)
+
+
+def body_positions(model: mujoco.MjModel, profile: Profile, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World positions (m) of the pelvis, (T, 3), and the right and left foot bodies, (T, 2, 3), from qpos."""
+    out = key_body_positions(model, profile, qpos, ("pelvis", "foot_r", "foot_l"))
     return out[:, 0], out[:, 1:]
 
 
@@ -271,7 +288,7 @@ def kinematic_rollout(model: mujoco.MjModel, profile: Profile, reference, second
         raise MshumanError(f"kinematic playback needs a positive duration, got {duration} s")
     time = np.arange(0.0, duration + 0.5 / rate, 1.0 / rate)
     qpos = reference.qpos(time)
-    pelvis, feet = body_positions(model, profile, qpos)
+    pelvis, feet, torso = _trunk_and_feet(model, profile, qpos)
     return Rollout(time=time, qpos=qpos, contact=geometric_contact(model, profile, qpos, tolerance),
-                   pelvis_pos=pelvis, foot_pos=feet, act=np.zeros((len(time), model.nu)),
+                   pelvis_pos=pelvis, foot_pos=feet, torso_pos=torso, act=np.zeros((len(time), model.nu)),
                    ctrl=np.zeros((len(time), model.nu)), qvel=reference.qvel(time), ref_qpos=qpos, label=label)

@@ -55,6 +55,10 @@ def _policy_rollouts(run: Path, episodes: int, seed: int, progress: bool, settin
         from mshuman.training import load_policy, rollout
     except ImportError as exc:
         raise MshumanError(f"this build has no training package ({exc}); use --policy reference") from exc
+    from mshuman.analysis.scorecard import check_seeds
+    from mshuman.training.rundir import RunDirectory
+
+    check_seeds(RunDirectory.open(run).config(), seed, episodes)  # never the episodes that chose the policy
     env, predict = load_policy(run, stage=stage, settings=settings, best=best)
     base = env.unwrapped
     model = base.model
@@ -65,7 +69,11 @@ def _policy_rollouts(run: Path, episodes: int, seed: int, progress: bool, settin
     if progress:
         print(f"rolling out {episodes} episode(s) of {run} ...", file=sys.stderr)
     dicts = rollout(env, predict, episodes, seed)
-    rollouts = [Rollout.from_dict(d, model, profile, label=label) for d in dicts]
+    rollouts = []
+    for d in dicts:
+        ro = Rollout.from_dict(d, model, profile, label=label)
+        ro.episode["end"] = d["end"]
+        rollouts.append(ro)
     return model, profile, reference, rollouts, label, muscle_ids, predict.stage
 
 

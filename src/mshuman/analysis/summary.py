@@ -272,7 +272,8 @@ def summarise(rollouts: list[Rollout], layout: Layout, reference: Rollout, confi
 
 
 def episode_table(rollouts: list[Rollout], events: list[GaitEvents] | None = None, cut: str = "r") -> list[dict]:
-    """Per rollout: duration (s), complete cycles, return and whether it ended by a fall (when known)."""
+    """Per rollout: duration (s), complete cycles, return, whether it was terminated and why it ended (``end``:
+    time, fall, tracking, diverged; :func:`mshuman.training.evaluation.end_reason`) when known."""
     rows = []
     for k, r in enumerate(rollouts):
         row = {"duration_s": float(r.time[-1] - r.time[0]), "steps": r.n_steps}
@@ -282,6 +283,8 @@ def episode_table(rollouts: list[Rollout], events: list[GaitEvents] | None = Non
             row["return"] = float(np.sum(r.reward))
         if "terminated" in r.episode:
             row["terminated"] = bool(r.episode["terminated"])
+        if "end" in r.episode:
+            row["end"] = r.episode["end"]
         if r.assist is not None and np.any(r.assist > 0):
             row["assist_bw_mean"] = float(np.mean(r.assist))
             row["assist_bw_peak"] = float(np.max(r.assist))

@@ -47,15 +47,23 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true", help="print metrics.json when done")
     p.set_defaults(func=cmd_train)
 
-    p = sub.add_parser("eval", help="deterministic episodes of a trained run: returns, tracking errors, lengths")
+    p = sub.add_parser("eval", help="the walking score card of a trained run beside the passive and random bodies",
+                       description="Deterministic episodes of a run's policy, the passive and the random body on the "
+                       "same episode seeds (never the run's own evaluation episodes), under the run's task settings "
+                       "and with the fall test only: returns, seconds upright, distance, speed, complete gait cycles, "
+                       "stride, cadence, joint-angle errors and trunk tilt against the reference.")
     p.add_argument("run", metavar="RUN")
-    p.add_argument("--episodes", type=int, default=5)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episodes", type=int, default=10, help="episodes per policy and setting (default 10)")
+    p.add_argument("--seed", type=int, default=0, help="reset seed of the first episode (the next ones count up)")
+    p.add_argument("--seconds", type=float, default=20.0, metavar="T",
+                   help="episode length of the fall-test-only setting, s (default 20)")
     p.add_argument("--stage", default=None, help="stage to evaluate (collect | train; default the last)")
     p.add_argument("--best", action="store_true", help="the stage's best-evaluated policy instead of its final one")
-    p.add_argument("--video", default=None, metavar="OUT.mp4", help="MP4 of the episodes (25 fps of simulated time)")
+    p.add_argument("--video", default=None, metavar="OUT.mp4",
+                   help="MP4 of the policy's episodes under the run's task settings (25 fps of simulated time)")
     p.add_argument("--muscles", action="store_true", help="draw the muscle paths in the video (slow without a GPU)")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print the whole result, the card under 'scorecard'")
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("pack", help="copy one trained policy of a run (no replay buffer) into a small run directory",
@@ -189,14 +197,16 @@ def cmd_train(args) -> int:
 
 
 def cmd_eval(args) -> int:
-    from mshuman.training.evaluation import evaluate_run
+    from mshuman.analysis.scorecard import evaluate_with_card, format_card
 
-    res = evaluate_run(args.run, episodes=args.episodes, seed=args.seed, video=args.video, stage=args.stage,
-                       muscles=args.muscles, best=args.best)
+    res = evaluate_with_card(args.run, episodes=args.episodes, seed=args.seed, seconds=args.seconds,
+                             stage=args.stage, best=args.best, video=args.video, muscles=args.muscles,
+                             progress=not args.no_progress)
     if args.json:
         print_json(res)
         return 0
-    print(f"{res['method']} on {res['task']} ({res['model']}), stage {res['stage']}, {res['episodes']} episodes:")
+    print(f"{res['method']} on {res['task']} ({res['model']}), stage {res['stage']}, {res['episodes']} episodes "
+          "under the run's task settings:")
     for k, (r, n, e) in enumerate(zip(res["returns"], res["lengths"], res["tracking_rms"])):
         print(f"  episode {k}: return {r:8.2f}  length {n:5d} steps  tracking rms {e:.3f} rad")
     print(f"  mean return {res['return_mean']:.2f} ± {res['return_std']:.2f}, mean length {res['length_mean']:.0f}")
@@ -204,6 +214,7 @@ def cmd_eval(args) -> int:
     for name, b in res["baselines"].items():
         print(f"  {name:>8}: mean return {b['return_mean']:.2f} ± {b['return_std']:.2f}, mean length "
               f"{b['length_mean']:.0f}")
+    print("\n".join(format_card(res["scorecard"])))
     if res.get("video"):
         print(f"  video: {res['video']}")
     return 0

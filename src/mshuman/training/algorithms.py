@@ -49,6 +49,7 @@ class Timed:
         self._overlapped_env = None  # the env whose steps the updates overlap (overlap_with)
         self._deferred: tuple | None = None  # (args, kwargs) of the update due, run during the next step
         self._serial_next = False
+        self.policy_warmup = False  # the steps before learning_starts act with the policy, not uniformly at random
         super().__init__(*args, **kwargs)
 
     # ---- updates ----------------------------------------------------------------------------------------
@@ -119,6 +120,11 @@ class Timed:
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "after_update", "update_time_s", "rollout_time_s", "update_threads",
                 "_overlapped_env", "_deferred", "_serial_next"]
+
+    def _sample_action(self, learning_starts, *args, **kwargs):
+        """SB3's action sampling; with ``policy_warmup`` (a warm-started stage) the policy's own stochastic
+        actions fill the replay buffer before the first update, instead of SB3's uniform random ones."""
+        return super()._sample_action(0 if self.policy_warmup else learning_starts, *args, **kwargs)
 
     # ---- SB3's own counters (its private fields, read here only) -----------------------------------------
     @property

@@ -148,6 +148,8 @@ class TrainConfig:
     sar_phi: float = 0.66  # SAR's blend factor φ (mshuman.actions.sar)
     synergy_weights: dict[str, float] = field(default_factory=dict)  # muscle -> weight in its cluster (default 1)
     checkpoint_freq: int = 250_000  # env steps between checkpoints (model, normalisation, replay buffer)
+    init_from: str | None = None  # a run or packed policy whose first-stage policy (actor, critics, entropy
+    # coefficient, observation statistics) the first stage starts from (a warm start; the replay buffer starts empty)
 
     # ---- derived --------------------------------------------------------------------------------------
     @property
@@ -303,6 +305,8 @@ class TrainConfig:
             raise MshumanError(f"record.percentile must lie in [0, 100), got {self.record.percentile}")
         if self.record.steps < 1:
             raise MshumanError("record.steps must be >= 1")
+        if self.init_from is not None and not isinstance(self.init_from, str):
+            raise MshumanError(f"init_from must be the path of a run or packed policy, got {self.init_from!r}")
         return self
 
 

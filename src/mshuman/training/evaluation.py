@@ -81,6 +81,39 @@ def _probe(env: gym.Env) -> _Probe:
 
 
 # ---- evaluation ----------------------------------------------------------------------------------------
+EVAL_SEED = 100_000  # a run's periodic evaluations reset with seeds EVAL_SEED + 1000 * seed + k (the same each time)
+
+
+def evaluation_seed(config) -> int:
+    """The first reset seed of a run's periodic evaluations (those that pick its ``best/`` policy)."""
+    return EVAL_SEED + 1000 * int(config.seed)
+
+
+def selection_seeds(config) -> list[int]:
+    """Every reset seed of a run's periodic evaluations: an honest evaluation uses none of them."""
+    first = evaluation_seed(config)
+    return list(range(first, first + int(config.eval.episodes)))
+
+
+END_REASONS = ("time", "fall", "tracking", "diverged")  # why an episode ended (:func:`end_reason`)
+
+
+def end_reason(info: dict, terminated: bool, termination=None) -> str:
+    """Why an episode ended, from its last step: ``time`` (truncated), ``diverged`` (non-finite or runaway
+    state), ``fall`` (pelvis below ``termination.fall_height_fraction`` of the reference's) or ``tracking``
+    (the tracked joints' RMS error over ``termination.max_tracking_rms``)."""
+    if not terminated:
+        return "time"
+    if info.get("diverged"):
+        return "diverged"
+    err = info.get("tracking_error") or {}
+    height, ref = err.get("pelvis_height"), err.get("reference_pelvis_height")
+    if termination is not None and height is not None and ref is not None \
+            and height < termination.fall_height_fraction * ref:
+        return "fall"
+    return "tracking"
+
+
 def evaluate_episodes(env: gym.Env, predict: Predict, episodes: int, seed: int) -> dict:
     """Run ``episodes`` episodes (seeds ``seed, seed + 1, ...``) and summarise them.
 
@@ -233,6 +266,7 @@ def rollout(env: gym.Env, predict: Predict, episodes: int = 1, seed: int = 0,
     ``return``          float               sum of ``reward``
     ``length``          int                 T
     ``terminated``      bool                ended by a fall or divergence (else truncated)
+    ``end``             str                 why it ended: time, fall, tracking, diverged (:func:`end_reason`)
     ``seed``            int                 reset seed
     ==================  ==================  ==========================================================
 
@@ -280,7 +314,8 @@ def rollout(env: gym.Env, predict: Predict, episodes: int = 1, seed: int = 0,
             ep = {key: np.asarray(v) for key, v in rows.items()}
             ep["reward_terms"] = {name: np.asarray(v) for name, v in terms.items()}
             ep.update({"return": float(np.sum(ep["reward"])), "length": len(ep["reward"]),
-                       "terminated": bool(term), "seed": seed + k})
+                       "terminated": bool(term), "seed": seed + k,
+                       "end": end_reason(info, term, getattr(getattr(base, "config", None), "termination", None))})
             out.append(ep)
     finally:
         if recorder is not None:
@@ -343,40 +378,6 @@ def task_settings(config, items: list[str]):
     from mshuman.training.config import apply_overrides
 
     return apply_overrides(config, [f"env_kwargs.{item}" for item in items])
-
-
-def evaluate_run(run_dir: str | Path, episodes: int = 5, seed: int = 0, video: str | Path | None = None,
-                 stage: str | None = None, render_every: int = 2, muscles: bool = False, best: bool = False) -> dict:
-    """Deterministic episodes of a run's policy: returns, lengths, tracking errors; optionally an MP4 of them
-    (a frame every ``render_every`` control steps; tendon paths drawn when ``muscles``, see
-    :func:`video_recorder`).
-
-    Returns a JSON-able dict (``returns``, ``lengths``, ``tracking_rms`` per episode, their means, the stage
-    and model evaluated, and ``video`` when written).
-    """
-    from mshuman.training.rundir import RunDirectory
-
-    env, predict = load_policy(run_dir, stage=stage, best=best)
-    config = RunDirectory.open(run_dir).config()
-    try:
-        baselines = evaluate_baselines(task_of(env), episodes, seed)  # same task settings, same episode seeds
-        if video is None:
-            res = evaluate_episodes(env, predict, episodes, seed)
-        else:
-            from mshuman.models.rendering import write_video
-
-            frames: list = []
-            eps = rollout(env, predict, episodes, seed, frames=frames, render_every=render_every, muscles=muscles)
-            res = {"returns": [e["return"] for e in eps], "lengths": [e["length"] for e in eps],
-                   "tracking_rms": [float(np.nanmean(e["tracking_rms"])) for e in eps],
-                   "terminated": [e["terminated"] for e in eps]}
-            res.update(return_mean=float(np.mean(res["returns"])), return_std=float(np.std(res["returns"])),
-                       length_mean=float(np.mean(res["lengths"])), tracking_rms_mean=float(np.nanmean(res["tracking_rms"])))
-            res["video"] = str(write_video(frames, video, fps=1.0 / (env.unwrapped.control_dt * render_every)))
-    finally:
-        env.close()
-    return {"run": str(run_dir), "stage": predict.stage, "method": config.method, "task": config.task,
-            "model": env.unwrapped.loaded.name, "episodes": episodes, "seed": seed, **res, "baselines": baselines}
 
 
 def task_of(env: gym.Env) -> gym.Env:

@@ -44,9 +44,10 @@ from mshuman.training.config import TrainConfig
 from mshuman.training.envs import RunEnvs
 from mshuman.training.methods import METHODS, Stage, stage_budget
 from mshuman.training.policies import matmul_dtype_warning
-from mshuman.training.evaluation import evaluate_baselines, evaluate_episodes, record_activations
+from mshuman.training.evaluation import evaluate_baselines, evaluate_episodes, evaluation_seed, record_activations
 from mshuman.training.rundir import RunDirectory
 from mshuman.training.sac import (
+    NORMALIZER_FILE,
     CheckpointCallback,
     EvalCallback,
     ProgressCallback,
@@ -56,11 +57,11 @@ from mshuman.training.sac import (
     save_sampling_state,
     next_multiple,
     save_normalizer,
+    warm_start,
     wrap_normalizer,
 )
 
 TIMER_KEYS = ("simulation", "updates", "evaluation", "checkpoints", "recording", "latent_fit")
-EVAL_SEED = 100_000  # evaluation episodes use reset seeds EVAL_SEED + 1000 * seed + k (same each evaluation)
 RECORD_SEED = 200_000
 
 
@@ -309,7 +310,7 @@ class _Trainer:
         if "baselines" not in self.state:  # the passive and random policies under this run's task settings
             t0 = time.perf_counter()
             self.state["baselines"] = evaluate_baselines(self.envs.eval_task(), cfg.eval.episodes,
-                                                         EVAL_SEED + 1000 * cfg.seed)
+                                                         evaluation_seed(cfg))
             b, dt = self.state["baselines"], time.perf_counter() - t0
             self.say(f"baselines (same evaluation episodes): passive return {b['passive']['return_mean']:.2f}, "
                      f"length {b['passive']['length_mean']:.0f}; random return {b['random']['return_mean']:.2f}, "
@@ -370,6 +371,28 @@ class _Trainer:
             rep.save(rep_dir)
         return rep_dir
 
+    def init_source(self, stage: Stage, rep_dir: Path) -> Path:
+        """The model file ``init_from`` names for the first stage: that run's (or packed policy's) same stage, its
+        best policy when it has one, else its final model. Refused with one line when it has no such stage or
+        acts in another action space than this run's representation."""
+        source = RunDirectory.open(self.config.init_from)
+        try:
+            name, path = source.policy_file(stage.name, best=True)
+        except MshumanError:
+            name, path = source.policy_file(stage.name)
+        theirs = source.stage_dir(name) / "representation" / META_FILE
+        mine = read_json(rep_dir / META_FILE, dict)
+        other = read_json(theirs, dict) if theirs.is_file() else {}
+        keys = ("kind", "dim", "n_muscles", "mapping")
+        if {k: other.get(k) for k in keys} != {k: mine.get(k) for k in keys}:
+            raise MshumanError(f"init_from {self.config.init_from}: its {name} stage acts through "
+                               f"{ {k: other.get(k) for k in keys} }, this run's through { {k: mine.get(k) for k in keys} }; "
+                               "give a policy of the same model, method and action mapping")
+        if self.config.normalize_obs and not (path.parent / NORMALIZER_FILE).is_file():
+            raise MshumanError(f"init_from {self.config.init_from}: {path.parent} has no {NORMALIZER_FILE}, the "
+                               "observation statistics its policy was trained with")
+        return path
+
     def run_stage(self, stage: Stage, offset: int) -> None:
         from stable_baselines3.common.callbacks import CallbackList
         from stable_baselines3.common.logger import configure
@@ -383,7 +406,9 @@ class _Trainer:
         eval_env = load_representation(self.envs.eval_task(), rep_dir)
         vec = self.envs.training_vec_env(rep_dir, sdir / "monitor", self.session)
         ckpt = run.latest_checkpoint(stage.name)
-        vec = wrap_normalizer(vec, cfg, ckpt)  # running observation statistics, restored from the checkpoint
+        init = self.init_source(stage, rep_dir) if ckpt is None and stage_index == 0 and cfg.init_from else None
+        # running observation statistics, restored from the checkpoint (or the warm start's policy)
+        vec = wrap_normalizer(vec, cfg, ckpt if init is None else init.parent)
         normalize = vec.normalize_obs if cfg.normalize_obs else (lambda o: o)
         if ckpt is not None:
             cstate = read_json(ckpt / "state.json", dict)
@@ -412,10 +437,14 @@ class _Trainer:
         else:
             replay_seq = -1
             model = self.algo.build(cfg, vec, budget, cfg.seed + 1000 * stage_index)
+            if init is not None:
+                warm_start(model, init)
+                model.policy_warmup = True
             episodes_before = int(self.state["episodes"])
             self.evals = [r for r in self.evals if r["stage"] != stage.name]  # rows of a killed, uncheckpointed try
             self.say(f"{stage.name}: SAC on '{stage.representation}' ({model.action_space.shape[0]} actions, "
-                     f"{model.observation_space.shape[0]} observations) for {budget} env steps on {self.envs.describe()}")
+                     f"{model.observation_space.shape[0]} observations) for {budget} env steps on {self.envs.describe()}"
+                     + (f", starting from the policy {init}" if init is not None else ""))
         model.set_logger(configure(str(sdir / "tb"), ["tensorboard"]))
         model.update_threads = cfg.update_thread_count()
         model.overlap_with(vec if cfg.overlap_updates else None)
@@ -423,7 +452,7 @@ class _Trainer:
         self.rate_from = (offset + start_step, time.perf_counter())
         self.restart_bar(offset + start_step)
         sim0 = self.envs.step_time_s()
-        eval_seed = EVAL_SEED + 1000 * cfg.seed
+        eval_seed = evaluation_seed(cfg)
         stage_timers = {"evaluation": 0.0, "checkpoints": 0.0}
         replay = {"seq": replay_seq}  # the replay file the last checkpoint holds
 

@@ -57,6 +57,28 @@ def wrap_normalizer(vec, config, saved_dir: Path | None = None):
                gamma=float(config.sac.gamma))
 
 
+def warm_start(model, source: Path) -> None:
+    """Copy the networks, optimizer moments and entropy coefficient of the SB3 model saved at ``source`` into
+    ``model`` (built with the run's own hyper-parameters, schedule and step count 0): the first stage of a run
+    with ``init_from``. SB3's ``set_parameters`` takes the state dicts; the learnt log α, a torch variable SB3
+    keeps outside them, is copied here. A file whose networks differ in shape is one :class:`MshumanError`."""
+    import torch
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    try:
+        _, params, variables = load_from_zip_file(str(source), device=model.device)
+        model.set_parameters(params, exact_match=True, device=model.device)
+    except (RuntimeError, KeyError, ValueError) as exc:
+        raise MshumanError(f"init_from {source}: its networks do not fit this run's ({type(exc).__name__}: "
+                           f"{str(exc).splitlines()[0]}); give a policy trained with the same task, representation "
+                           "and net_arch") from exc
+    own = getattr(model, "log_ent_coef", None)
+    theirs = (variables or {}).get("log_ent_coef")
+    if own is not None and theirs is not None:
+        with torch.no_grad():
+            own.copy_(theirs.to(own.device))
+
+
 def save_normalizer(vec, directory: Path) -> None:
     """The VecNormalize statistics of ``vec`` (if it is one) into ``directory`` (atomic)."""
     from stable_baselines3.common.vec_env import VecNormalize

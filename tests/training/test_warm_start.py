@@ -1,0 +1,41 @@
+"""init_from: a run's first stage starts from another run's policy (networks, entropy coefficient, observation
+statistics), and refuses one that acts in another action space."""
+
+import numpy as np
+import pytest
+import torch
+from training_helpers import tiny_config
+
+from mshuman.errors import MshumanError
+from mshuman.training import train
+from mshuman.training.algorithms import load_model_file
+
+
+def _params(path):
+    model = load_model_file(path)
+    return model, {k: v.clone() for k, v in model.policy.state_dict().items()}
+
+
+@pytest.mark.slow
+def test_a_warm_started_stage_begins_with_the_source_policy(tmp_path):
+    source = tmp_path / "source"
+    train(tiny_config("walk", "e2e"), source, progress=False)
+    # no update in the second run (learning starts after its budget): its final model is the source's
+    metrics = train(tiny_config("walk", "e2e", init_from=str(source), **{"sac.learning_starts": 10_000}),
+                    tmp_path / "warm", progress=False)
+    assert metrics["complete"]
+    src, src_params = _params(source / "collect" / "model.zip")
+    warm, warm_params = _params(tmp_path / "warm" / "collect" / "model.zip")
+    assert src_params.keys() == warm_params.keys()
+    assert all(torch.equal(src_params[k], warm_params[k]) for k in src_params)
+    assert torch.equal(src.log_ent_coef, warm.log_ent_coef)
+    assert warm.num_timesteps >= 96 and warm.policy_warmup  # its own step count; warm-up with the policy's actions
+    log = (tmp_path / "warm" / "train.log").read_text()
+    assert "starting from the policy" in log and str(source) in log
+    # a fresh run with the same seed does not start there
+    train(tiny_config("walk", "e2e", **{"sac.learning_starts": 10_000, "seed": 1}), tmp_path / "fresh", progress=False)
+    _, fresh = _params(tmp_path / "fresh" / "collect" / "model.zip")
+    assert not all(torch.equal(src_params[k], fresh[k]) for k in src_params)
+    with pytest.raises(MshumanError, match="acts through"):  # tsht's first stage acts on muscle clusters, e2e on muscles
+        train(tiny_config("walk", "tsht", init_from=str(source)), tmp_path / "other", progress=False)
+    assert np.isfinite(metrics["max_eval_return"])
