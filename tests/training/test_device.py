@@ -104,7 +104,7 @@ def test_the_normaliser_pickles_as_vecnormalize_and_evaluates_numpy(tmp_path):
     assert "_device_stats" not in state and "old_obs" not in state
     obs = np.ones((2, 3), np.float32)
     expected = np.clip((obs - dvec.obs_rms.mean) / np.sqrt(dvec.obs_rms.var + dvec.epsilon), -5, 5).astype(np.float32)
-    np.testing.assert_array_equal(load_normalizer(tmp_path)(obs), expected)
+    np.testing.assert_array_equal(load_normalizer(tmp_path, True)(obs), expected)
 
 
 def test_model_file_holds_numpy_observations_and_loads_for_evaluation(tmp_path):

@@ -92,17 +92,21 @@ def test_normalisation_statistics_are_saved_restored_and_applied_as_vecnormalize
     assert vec.obs_rms.mean == pytest.approx([seen.mean(), 2 * seen.mean(), -seen.mean()], rel=1e-3)
     assert vec.obs_rms.var[0] == pytest.approx(seen.var(), rel=1e-3)
     save_normalizer(vec, tmp_path)
-    normalize = load_normalizer(tmp_path)
+    normalize = load_normalizer(tmp_path, True)
     obs = np.array([4.0, 100.0, 3.0], np.float32)
     expected = np.clip((obs - vec.obs_rms.mean) / np.sqrt(vec.obs_rms.var + vec.epsilon), -5, 5)
     assert np.allclose(normalize(obs), expected) and normalize(obs)[1] == 5.0
     again = wrap_normalizer(DummyVecEnv([_Counter]), cfg, tmp_path)  # resume: the statistics go on
     assert again.obs_rms.count == pytest.approx(vec.obs_rms.count) and np.allclose(again.obs_rms.var, vec.obs_rms.var)
     assert wrap_normalizer(DummyVecEnv([_Counter]), TrainConfig()).__class__ is DummyVecEnv  # off: untouched
-    assert load_normalizer(tmp_path / "none")(obs) is obs  # no statistics saved: the identity
+    assert load_normalizer(tmp_path / "none", False)(obs) is obs  # a run without normalisation: the identity
+    with pytest.raises(MshumanError, match="vecnormalize.pkl is missing: the observation statistics"):
+        load_normalizer(tmp_path / "none", True)  # a run with it, the file gone: refused, never used without
+    with pytest.raises(MshumanError, match="vecnormalize.pkl is missing"):
+        wrap_normalizer(DummyVecEnv([_Counter]), cfg, tmp_path / "none")  # nor resumed with fresh statistics
     (tmp_path / "vecnormalize.pkl").write_bytes(b"garbage")
     with pytest.raises(MshumanError, match="cannot read the observation normalisation .*damaged"):
-        load_normalizer(tmp_path)
+        load_normalizer(tmp_path, True)
 
 
 def test_baselines_are_zero_and_uniform_excitations_on_the_same_episodes():

@@ -58,13 +58,15 @@ def test_bad_time_limits_are_one_line(text, capsys, tmp_path):
         train(tiny_config("walk", "e2e"), tmp_path / "r", progress=False, time_limit_s=float("nan"))
 
 
-def test_ctrl_c_stops_at_the_next_update_with_a_checkpoint(tmp_path, monkeypatch):
-    """The first SIGINT during a stage ends it at the next rollout's update with a checkpoint (nothing lost)."""
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_stops_at_the_next_update_with_a_checkpoint(tmp_path, monkeypatch, signum):
+    """The first SIGINT (Ctrl-C) or SIGTERM (a scheduler's kill) during a stage ends it at the next rollout's
+    update with a checkpoint (nothing lost)."""
     on_step = StopCallback._on_step
 
     def step_and_interrupt(self):
         if self.model.num_timesteps == STOP_AT - 4:
-            signal.raise_signal(signal.SIGINT)
+            signal.raise_signal(signum)
         return on_step(self)
 
     monkeypatch.setattr(StopCallback, "_on_step", step_and_interrupt)
@@ -72,8 +74,11 @@ def test_ctrl_c_stops_at_the_next_update_with_a_checkpoint(tmp_path, monkeypatch
     first = train(tiny_config("walk", "e2e"), run, progress=False)
     assert first["complete"] is False and first["stopped"] == "interrupt"
     assert json.loads((run / "train" / "checkpoints" / "latest.json").read_text())["step"] == STOP_AT
-    assert "interrupted (Ctrl-C): stopped at a checkpoint" in (run / "train.log").read_text()
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler is put back
+    log = (run / "train.log").read_text()
+    assert "interrupted (Ctrl-C or SIGTERM): stopped at a checkpoint" in log
+    assert ("Ctrl-C: stopping" if signum == signal.SIGINT else "SIGTERM: stopping") in log
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handlers are put back
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
     monkeypatch.undo()
     done = resume(run, progress=False)
     assert done["complete"] is True and done["env_steps"] == 96 + 96

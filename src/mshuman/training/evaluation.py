@@ -362,7 +362,7 @@ def load_policy(run_dir: str | Path, stage: str | None = None, device: str = "cp
                            f"{env.action_space.shape}")
     from mshuman.training.sac import load_normalizer
 
-    normalize = load_normalizer(model_path.parent)  # the observation statistics saved with the model
+    normalize = load_normalizer(model_path.parent, config.normalize_obs)  # the statistics saved with the model
 
     def predict(obs: np.ndarray) -> np.ndarray:
         return sac.predict(normalize(obs), deterministic=True)[0]

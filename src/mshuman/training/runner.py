@@ -121,23 +121,26 @@ class _Stopped(Exception):
 
 @contextlib.contextmanager
 def _graceful_interrupt(stop: StopCallback, say):
-    """While a stage learns, the first Ctrl-C (SIGINT) asks ``stop`` to end at the next update with a checkpoint;
-    a second one interrupts at once, as usual. Outside the main thread nothing changes."""
+    """While a stage learns, the first Ctrl-C (SIGINT) or SIGTERM (what a cluster scheduler or ``kill`` sends)
+    asks ``stop`` to end at the next update with a checkpoint; a second Ctrl-C interrupts at once, as usual.
+    Outside the main thread nothing changes."""
     def handler(signum, frame):
         stop.request("interrupt")
-        say("Ctrl-C: stopping at the next update, with a checkpoint (Ctrl-C again stops at once, losing the steps "
+        what = "Ctrl-C" if signum == signal.SIGINT else signal.Signals(signum).name
+        say(f"{what}: stopping at the next update, with a checkpoint (Ctrl-C again stops at once, losing the steps "
             "since the last checkpoint)")
         signal.signal(signal.SIGINT, signal.default_int_handler)
 
     try:
-        previous = signal.signal(signal.SIGINT, handler)
+        previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     except ValueError:  # not the main thread
         yield
         return
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for s, h in previous.items():
+            signal.signal(s, h)
 
 
 def _check_disk(config: TrainConfig, path: Path | str, what: str) -> None:
@@ -346,7 +349,7 @@ class _Trainer:
             self.save_state()
             metrics = self.write_metrics(complete=False, stopped=stop.reason)
             why = (f"time limit of {duration(self.time_limit_s)} reached" if stop.reason == "time limit"
-                   else "interrupted (Ctrl-C)")
+                   else "interrupted (Ctrl-C or SIGTERM)")
             self.say(f"{why}: stopped at a checkpoint after {self.steps_done()} of {total} env steps "
                      f"({metrics['wall_time_s']:.0f} s of training in all); continue with: "
                      f"mshuman train --resume {self.run_dir.path}")
@@ -570,7 +573,7 @@ class _Trainer:
         t = time.perf_counter()
         env = load_representation(self.envs.eval_task(), self.representation_dir(first))
         sac = self.algo.load(run.stage_dir(first.name) / "model.zip", device=cfg.device)
-        normalize = load_normalizer(run.stage_dir(first.name))
+        normalize = load_normalizer(run.stage_dir(first.name), cfg.normalize_obs)
         sac.set_random_seed(RECORD_SEED + 1000 * cfg.seed)  # the stochastic policy's draws: the same after a resume
         rec = record_activations(env, lambda o, det: sac.predict(normalize(o), deterministic=det)[0], cfg.record.steps,
                                  cfg.record.deterministic, cfg.record.percentile, seed=RECORD_SEED + 1000 * cfg.seed)

@@ -43,7 +43,11 @@ def wrap_normalizer(vec, config, saved_dir: Path | None = None):
     from mshuman.training.device import DeviceVecNormalize, tensor_observations
 
     cls = DeviceVecNormalize if tensor_observations(vec) else VecNormalize  # tensors: the same formulas on the device
-    if saved_dir is not None and (saved_dir / NORMALIZER_FILE).is_file():
+    if saved_dir is not None and not (saved_dir / NORMALIZER_FILE).is_file():
+        raise MshumanError(f"{saved_dir / NORMALIZER_FILE} is missing: the observation statistics the policy in "
+                           f"{saved_dir} was trained with; restore the file from a copy of the run (a policy without "
+                           "them sees other observations and does not act as trained)")
+    if saved_dir is not None:
         path = saved_dir / NORMALIZER_FILE
         try:
             norm = VecNormalize.load(str(path), vec)
@@ -88,12 +92,17 @@ def save_normalizer(vec, directory: Path) -> None:
             vec.save(str(tmp))
 
 
-def load_normalizer(directory: Path) -> Callable[[np.ndarray], np.ndarray]:
-    """``normalize(obs)`` with the statistics saved beside a model (identity when the run has none): SB3's
-    own ``VecNormalize.normalize_obs`` on the unpickled object, so evaluation uses exactly training's formula."""
+def load_normalizer(directory: Path, required: bool) -> Callable[[np.ndarray], np.ndarray]:
+    """``normalize(obs)`` with the statistics saved beside a model (identity when the run normalises none,
+    ``required`` False): SB3's own ``VecNormalize.normalize_obs`` on the unpickled object, so evaluation uses
+    exactly training's formula. A ``required`` file that is missing is refused with one line."""
     path = Path(directory) / NORMALIZER_FILE
-    if not path.is_file():
+    if not required:
         return lambda obs: obs
+    if not path.is_file():
+        raise MshumanError(f"{path} is missing: the observation statistics this policy was trained with (the run "
+                           "normalises its observations); restore the file from a copy of the run — without it "
+                           "the policy sees other observations and does not act as trained")
     try:
         with open(path, "rb") as f:
             norm = pickle.load(f)

@@ -75,7 +75,8 @@ def _worker(remote, parent_remote, env_fns: CloudpickleWrapper, spin_s: float = 
 
     from stable_baselines3.common.env_util import is_wrapped
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's: it stops at a checkpoint
+    for s in (signal.SIGINT, signal.SIGTERM):  # the main process's: it stops at a checkpoint, then closes the workers
+        signal.signal(s, signal.SIG_IGN)
     parent_remote.close()
     envs = [fn() for fn in env_fns.var]
     try:
