@@ -88,6 +88,15 @@ def test_demo_writes_its_outputs(tmp_path, capsys, offscreen):
     print_summary(summary)
     out = capsys.readouterr().out
     assert summary["video"] in out and summary["joint_angles"] in out and "passive: return" in out
+    assert "score card: episode seeds 0-0" in out and "fall test only" in out
+    assert set(saved["scorecard"]["fall_only"]) >= {"policy", "passive", "random"}
+    # the same command again continues (here: finds complete) the run it made, never throws it away
+    again = run_demo(tmp_path / "demo", overrides=sets, progress=False, video_seconds=0.5, episodes=1, **best_model())
+    assert again["env_steps"] == 192 and "continuing the run" in capsys.readouterr().err
+    from mshuman.errors import MshumanError
+
+    with pytest.raises(MshumanError, match="holds a demo run with other settings .*seed"):
+        run_demo(tmp_path / "demo", overrides=[*sets, "seed=3"], progress=False, episodes=1, **best_model())
 
 
 @pytest.mark.slow

@@ -75,7 +75,8 @@ def run_demo(out: str | Path = "mshuman-demo", *, model: str | None = None, mode
     from mshuman.analysis.scorecard import evaluate_with_card
     from mshuman.models.registry import locate
     from mshuman.training.evaluation import load_policy
-    from mshuman.training.runner import train
+    from mshuman.training.config import TrainConfig
+    from mshuman.training.runner import resume, train
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -92,7 +93,18 @@ def run_demo(out: str | Path = "mshuman-demo", *, model: str | None = None, mode
     no_video = rendering_problem()
     if no_video:  # said before the minutes of training: everything else is made, the video is not
         print(f"demo: no video: {no_video}", file=sys.stderr)
-    metrics = train(cfg, run_dir, force=(run_dir / "config.json").is_file(), progress=progress)
+    if (run_dir / "config.json").is_file():  # an earlier demo's run: continued, never thrown away
+        saved = TrainConfig.load(run_dir / "config.json")
+        if saved.to_dict() != cfg.to_dict():
+            changed = sorted(k for k, v in cfg.to_dict().items() if saved.to_dict().get(k) != v)
+            raise MshumanError(f"{run_dir} holds a demo run with other settings ({', '.join(changed)}); give "
+                               "another --out, or move that run away")
+        print(f"demo: continuing the run in {run_dir} (mshuman train --resume)", file=sys.stderr)
+        metrics = resume(run_dir, progress=progress)
+    else:
+        metrics = train(cfg, run_dir, progress=progress)
+    if metrics.get("stopped") == "interrupt":
+        raise KeyboardInterrupt  # the run stopped at a checkpoint; the CLI says so in one line
     print(f"demo: the score card ({episodes} deterministic episodes per policy and setting) ...", file=sys.stderr)
     evaluation = evaluate_with_card(run_dir, episodes=episodes, seed=0, seconds=DEMO_CARD_SECONDS, progress=progress)
     baselines = evaluation["baselines"]

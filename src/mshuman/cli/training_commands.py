@@ -273,8 +273,13 @@ def cmd_compare(args) -> int:
 def cmd_demo(args) -> int:
     from mshuman.analysis.demo import print_summary, run_demo
 
-    summary = run_demo(args.out, model=args.model, model_dir=args.model_dir, model_file=args.model_file,
-                       overrides=args.set, progress=not args.no_progress)
+    try:
+        summary = run_demo(args.out, model=args.model, model_dir=args.model_dir, model_file=args.model_file,
+                           overrides=args.set, progress=not args.no_progress)
+    except KeyboardInterrupt:
+        print(f"mshuman demo: interrupted; the training run so far is in {args.out}/run (checkpointed). Run the "
+              f"same mshuman demo command again to continue it", file=sys.stderr)
+        return 130
     if args.json:
         print_json(summary)
     else:
