@@ -27,7 +27,9 @@ def test_dtw_grows_with_a_time_shift():
 
 
 def test_dtw_band_limits_how_much_warping_absorbs():
-    bump = lambda c: np.exp(-((T - c) / 0.1) ** 2)
+    def bump(c):
+        return np.exp(-((T - c) / 0.1) ** 2)
+
     a = bump(0.5)
     # unconstrained, DTW warps a shifted bump onto the original almost for free ...
     assert dtw_distance(a, bump(0.6)) < 1e-3

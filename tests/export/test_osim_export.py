@@ -14,10 +14,10 @@ import pytest
 
 osim = pytest.importorskip("opensim", reason="the OpenSim export tests need `pip install -e '.[test]'` (opensim)")
 
-from mshuman.cli import main
-from mshuman.export import OsimExportOptions, export_osim
-from mshuman.export.osim import require_opensim
-from mshuman.export.verify import LEG_MOMENT_ARMS, OsimComparison, sample_qpos
+from mshuman.cli import main  # noqa: E402 (after the importorskip above)
+from mshuman.export import OsimExportOptions, export_osim  # noqa: E402
+from mshuman.export.osim import require_opensim  # noqa: E402
+from mshuman.export.verify import LEG_MOMENT_ARMS, OsimComparison, sample_qpos  # noqa: E402
 
 POSES = 20
 WRAPPED_MEDIAN_MM = 0.01  # measured: < 0.001 mm on both models

@@ -32,7 +32,9 @@ def test_eval_prints_the_score_card_of_a_committed_policy(ms_human_dir, monkeypa
     monkeypatch.setenv("MSHUMAN_HOME", str(ms_human_dir))
     assert main(["eval", str(POLICIES / "legs-walk-tsht"), "--episodes", "1", "--seed", "7", "--seconds", "2",
                  "--no-progress", "--json"]) == 0
-    card = json.loads(capsys.readouterr().out)["scorecard"]
+    res = json.loads(capsys.readouterr().out)
+    assert res["policy_source"].startswith("the collect stage's best-evaluated policy at 1150000 steps, packed from")
+    card = res["scorecard"]
     assert card["seeds"] == [7] and card["selection_seeds"] == list(range(100_000, 100_005))
     assert {"speed_mps", "stride_m"} <= set(card["reference"])
     keys = {"upright_s_mean", "upright_s_min", "episodes_upright_full", "distance_m", "speed_mps", "gait_cycles_mean",

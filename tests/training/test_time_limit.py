@@ -27,6 +27,10 @@ def test_a_run_stops_at_its_time_limit_with_a_checkpoint_and_resumes_to_the_end(
     assert latest["step"] == STOP_AT  # the first rollout end at the deadline, after its update
     assert "time limit of 60 min reached" in (run / "train.log").read_text()
     assert f"mshuman train --resume {run}" in (run / "train.log").read_text()
+    from mshuman.analysis.scorecard import policy_source
+
+    said = policy_source(run)  # what eval says of the policy it would load
+    assert "latest checkpoint" in said and "has not finished" in said and "stopped early (interrupt)" in said
     monkeypatch.undo()
     done = resume(run, progress=False)
     assert done["complete"] is True and done["stopped"] is None and done["sessions"] == 2

@@ -291,13 +291,39 @@ def evaluate_with_card(run: str | Path, *, episodes: int = 10, seed: int = 0, se
 
     rows = card["task_settings"]
     res = {"run": str(run), "stage": card["stage"], "method": config.method, "task": config.task,
-           "model": card["model"], "episodes": episodes, "seed": seed, **summary(rows["policy"]),
+           "model": card["model"], "episodes": episodes, "seed": seed,
+           "policy_source": policy_source(run, stage, best), **summary(rows["policy"]),
            "baselines": {name: summary(rows[name]) for name in POLICIES if name != "policy"}, "scorecard": card}
     if frames is not None:
         from mshuman.models.rendering import write_video
 
         res["video"] = str(write_video(frames, video, fps=1.0 / (rows["control_dt"] * VIDEO_EVERY)))
     return res
+
+
+def policy_source(run: str | Path, stage: str | None = None, best: bool = False) -> str:
+    """Which policy of ``run`` an evaluation loads, in words, saying so when the run did not finish."""
+    from mshuman.training.rundir import RunDirectory
+
+    rd = RunDirectory.open(run)
+    name, path = rd.policy_file(stage, best=best)
+    packed = rd.read_json("packed.json") or {}
+    if packed:
+        kind = "best-evaluated" if packed.get("best") else "final"
+        what = (f"the {packed.get('stage', name)} stage's {kind} policy at {packed.get('stage_steps', '?')} steps, "
+                f"packed from {packed.get('from', 'a run')}")
+    elif path.parent.name == "best":
+        what = f"the {name} stage's best-evaluated policy"
+    elif path.parent.parent.name == "checkpoints":
+        what = f"the latest checkpoint ({path.parent.name}) of the {name} stage, which has not finished"
+    else:
+        what = f"the {name} stage's final policy"
+    metrics = rd.read_json("metrics.json") or {}
+    if not metrics.get("complete"):
+        stopped = metrics.get("stopped")
+        what += (f"; the run stopped early ({stopped}) at {metrics.get('env_steps', '?')} env steps" if stopped
+                 else "; the run has not finished")
+    return what
 
 
 # ---- text --------------------------------------------------------------------------------------------------

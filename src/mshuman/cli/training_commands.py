@@ -205,8 +205,8 @@ def cmd_eval(args) -> int:
     if args.json:
         print_json(res)
         return 0
-    print(f"{res['method']} on {res['task']} ({res['model']}), stage {res['stage']}, {res['episodes']} episodes "
-          "under the run's task settings:")
+    print(f"{res['method']} on {res['task']} ({res['model']}): {res['policy_source']}")
+    print(f"  stage {res['stage']}, {res['episodes']} episodes under the run's task settings:")
     for k, (r, n, e) in enumerate(zip(res["returns"], res["lengths"], res["tracking_rms"])):
         print(f"  episode {k}: return {r:8.2f}  length {n:5d} steps  tracking rms {e:.3f} rad")
     print(f"  mean return {res['return_mean']:.2f} ± {res['return_std']:.2f}, mean length {res['length_mean']:.0f}")

@@ -263,7 +263,7 @@ class TrainConfig:
                 raise MshumanError(f"the warp backend (vec_env = warp) runs {walk} only; {self.gym_id} is CPU-only "
                                    "(the exoskeleton's PID and bandage forces and the prosthesis' task terms have no "
                                    "batched version): train it with vec_env workers, subproc or dummy")
-            if not isinstance(self.warp_device, str) or not self.warp_device.split(":")[0] in ("cuda", "cpu"):
+            if not isinstance(self.warp_device, str) or self.warp_device.split(":")[0] not in ("cuda", "cpu"):
                 raise MshumanError(f"warp_device must be cuda, cuda:N or cpu, got {self.warp_device!r}")
         if self.n_workers and self.vec_env != "workers":
             raise MshumanError(f"n_workers applies to vec_env = workers, this run's vec_env is {self.vec_env!r}; give "
