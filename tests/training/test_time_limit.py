@@ -75,14 +75,14 @@ def test_ctrl_c_stops_at_the_next_update_with_a_checkpoint(tmp_path, monkeypatch
 
     monkeypatch.setattr(StopCallback, "_on_step", step_and_interrupt)
     run = tmp_path / "run"
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     first = train(tiny_config("walk", "e2e"), run, progress=False)
     assert first["complete"] is False and first["stopped"] == "interrupt"
     assert json.loads((run / "train" / "checkpoints" / "latest.json").read_text())["step"] == STOP_AT
     log = (run / "train.log").read_text()
     assert "interrupted (Ctrl-C or SIGTERM): stopped at a checkpoint" in log
     assert ("Ctrl-C: stopping" if signum == signal.SIGINT else "SIGTERM: stopping") in log
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handlers are put back
-    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    assert {s: signal.getsignal(s) for s in before} == before  # the handlers are put back
     monkeypatch.undo()
     done = resume(run, progress=False)
     assert done["complete"] is True and done["env_steps"] == 96 + 96
