@@ -30,7 +30,7 @@ def test_a_run_stops_at_its_time_limit_with_a_checkpoint_and_resumes_to_the_end(
     from mshuman.analysis.scorecard import policy_source
 
     said = policy_source(run)  # what eval says of the policy it would load
-    assert "latest checkpoint" in said and "has not finished" in said and "stopped early (interrupt)" in said
+    assert "latest checkpoint" in said and "has not finished" in said and "stopped early (time limit)" in said
     monkeypatch.undo()
     done = resume(run, progress=False)
     assert done["complete"] is True and done["stopped"] is None and done["sessions"] == 2
@@ -83,6 +83,9 @@ def test_ctrl_c_stops_at_the_next_update_with_a_checkpoint(tmp_path, monkeypatch
     assert "interrupted (Ctrl-C or SIGTERM): stopped at a checkpoint" in log
     assert ("Ctrl-C: stopping" if signum == signal.SIGINT else "SIGTERM: stopping") in log
     assert {s: signal.getsignal(s) for s in before} == before  # the handlers are put back
+    from mshuman.analysis.scorecard import policy_source
+
+    assert "stopped early (interrupt)" in policy_source(run)
     monkeypatch.undo()
     done = resume(run, progress=False)
     assert done["complete"] is True and done["env_steps"] == 96 + 96
