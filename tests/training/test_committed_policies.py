@@ -10,13 +10,16 @@ POLICIES = Path(__file__).resolve().parents[2] / "policies"
 
 # the factor each policy has over the passive body on the run's first evaluation episodes (measured: legs 4.5x
 # and more, full body 2.5x; README "Results")
-@pytest.mark.parametrize(("name", "factor"), [("legs-walk-tsht", 3.0), ("full-walk-tsht", 2.0)])
+@pytest.mark.parametrize(("name", "factor"), [("legs-walk-tsht", 3.0), ("legs-walk-tsht-long", 20.0),
+                                              ("full-walk-tsht", 2.0)])
 def test_a_committed_policy_beats_passive_and_random_on_the_same_episodes(name, factor, ms_human_dir, monkeypatch):
-    from mshuman.training.evaluation import evaluate_baselines, evaluate_episodes, load_policy, task_of
+    from mshuman.training.evaluation import (evaluate_baselines, evaluate_episodes, evaluation_seed, load_policy,
+                                             task_of)
+    from mshuman.training.rundir import RunDirectory
 
     monkeypatch.setenv("MSHUMAN_HOME", str(ms_human_dir))
     env, predict = load_policy(POLICIES / name)
-    seed = 100_000  # the run's own evaluation episodes (EVAL_SEED + 1000 * seed 0)
+    seed = evaluation_seed(RunDirectory.open(POLICIES / name).config())  # the run's own evaluation episodes
     res = evaluate_episodes(env, predict, 2, seed)
     base = evaluate_baselines(task_of(env), 2, seed)
     assert res["return_mean"] > factor * base["passive"]["return_mean"] > factor * base["random"]["return_mean"]
@@ -30,12 +33,12 @@ def test_eval_prints_the_score_card_of_a_committed_policy(ms_human_dir, monkeypa
     from mshuman.cli import main
 
     monkeypatch.setenv("MSHUMAN_HOME", str(ms_human_dir))
-    assert main(["eval", str(POLICIES / "legs-walk-tsht"), "--episodes", "1", "--seed", "7", "--seconds", "2",
+    assert main(["eval", str(POLICIES / "legs-walk-tsht-long"), "--episodes", "1", "--seed", "7", "--seconds", "3",
                  "--no-progress", "--json"]) == 0
     res = json.loads(capsys.readouterr().out)
-    assert res["policy_source"].startswith("the collect stage's best-evaluated policy at 1150000 steps, packed from")
+    assert res["policy_source"].startswith("the collect stage's best-evaluated policy at 500000 steps, packed from")
     card = res["scorecard"]
-    assert card["seeds"] == [7] and card["selection_seeds"] == list(range(100_000, 100_005))
+    assert card["seeds"] == [7] and card["selection_seeds"] == list(range(101_000, 101_005))
     assert {"speed_mps", "stride_m"} <= set(card["reference"])
     keys = {"upright_s_mean", "upright_s_min", "episodes_upright_full", "distance_m", "speed_mps", "gait_cycles_mean",
             "stride_m", "sagittal_rms_deg", "trunk_tilt_deg"}
@@ -43,7 +46,8 @@ def test_eval_prints_the_score_card_of_a_committed_policy(ms_human_dir, monkeypa
         for name in ("policy", "passive", "random"):
             assert keys <= set(card[setting][name]) and set(card[setting][name]["sagittal_rms_deg"]) == {"hip", "knee", "ankle"}
     fall_only = card["fall_only"]
-    assert fall_only["episode_s"] == pytest.approx(2.0)  # --seconds: the fall-only episode length
-    assert fall_only["policy"]["upright_s_mean"] > fall_only["passive"]["upright_s_mean"]
+    assert fall_only["episode_s"] == pytest.approx(3.0)  # --seconds: the fall-only episode length
+    assert fall_only["policy"]["episodes_upright_full"] == 1 and fall_only["policy"]["gait_cycles_mean"] >= 1
+    assert fall_only["passive"]["upright_s_mean"] < 1.0 and fall_only["passive"]["ended"]["fall"] == 1
     assert fall_only["policy"]["ended"]["tracking"] == 0  # only the fall test ends a fall-only episode
-    assert main(["eval", str(POLICIES / "legs-walk-tsht"), "--seed", "99998", "--episodes", "5"]) == 2  # the run's own
+    assert main(["eval", str(POLICIES / "legs-walk-tsht-long"), "--seed", "100998", "--episodes", "5"]) == 2  # its own
