@@ -83,3 +83,13 @@ def test_env_settings_of_the_evaluation_parse_nested_and_reject_bad_items():
     assert task_settings(TrainConfig(), ["assist.strength=0"]).env_kwargs == {"assist": {"strength": 0}}
     with pytest.raises(MshumanError, match="KEY=VALUE"):
         task_settings(run, ["assist.strength"])
+
+
+@pytest.mark.parametrize(("option", "value", "message"), [("--dtw-window", "-5", "--dtw-window must be a band"),
+                                                           ("--onoff-threshold", "1.5", "--onoff-threshold must be"),
+                                                           ("--contact-force", "nan", "--contact-force must be")])
+def test_analysis_options_out_of_range_are_refused_before_any_rollout(tmp_path, capsys, option, value, message):
+    assert main(["analyze", "--policy", "reference", "--model", "myofullbody", option, value, "--out",
+                 str(tmp_path / "a")]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and not (tmp_path / "a").exists()

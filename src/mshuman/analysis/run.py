@@ -85,6 +85,18 @@ def _run_label(run: Path) -> str:
     return f"{config.method} ({config.task})"
 
 
+def check_analysis_config(cfg: AnalysisConfig) -> None:
+    """One :class:`MshumanError` naming the option for a setting no analysis can use (before any rollout)."""
+    import math
+
+    if cfg.dtw_window is not None and not (math.isfinite(cfg.dtw_window) and 0 < cfg.dtw_window <= 100):
+        raise MshumanError(f"--dtw-window must be a band half-width in (0, 100] % of the cycle, got {cfg.dtw_window}")
+    if not (math.isfinite(cfg.onoff_threshold) and 0 < cfg.onoff_threshold < 1):
+        raise MshumanError(f"--onoff-threshold must be a fraction of the peak in (0, 1), got {cfg.onoff_threshold}")
+    if not (math.isfinite(cfg.contact_force_n) and cfg.contact_force_n >= 0):
+        raise MshumanError(f"--contact-force must be a force >= 0 N, got {cfg.contact_force_n}")
+
+
 def analyze(run: str | Path | None, out: str | Path, *, policy: str = "run", episodes: int = 3, seed: int = 0,
             emg: str | Path | None = None, emg_map: list[str] | str | None = None, loaded=None,
             seconds: float | None = None, config: AnalysisConfig | None = None,
@@ -114,6 +126,7 @@ def analyze(run: str | Path | None, out: str | Path, *, policy: str = "run", epi
     Returns: file key -> path of every file written (see :data:`mshuman.analysis.report.REPORT_FILES`).
     """
     cfg = config or AnalysisConfig()
+    check_analysis_config(cfg)
     if policy not in POLICIES:
         raise MshumanError(f"--policy {policy!r}: use one of {', '.join(POLICIES)}")
     if episodes < 1:
