@@ -1,4 +1,4 @@
-"""Where mshuman looks for data: ``$MSHUMAN_HOME`` and the user cache.
+"""Where mshuman looks for data: ``$MSHUMAN_HOME``, the user cache and the committed policies.
 
 ``MSHUMAN_HOME`` names a directory holding ``MS-Human-700.xml`` (the released MJCF, with its ``assets/``).
 Walking-gait data is looked for next to it (``$MSHUMAN_HOME/../../motion`` as laid out in the shared data
@@ -44,3 +44,10 @@ def find_motion_file(name: str) -> Path | None:
         if (d / name).is_file():
             return d / name
     return None
+
+
+def committed_policy(name: str) -> Path | None:
+    """``policies/<name>`` of the source checkout mshuman runs from (the trained policies the repository ships,
+    README "Results"), or None when it is not there (an installed wheel has none)."""
+    path = Path(__file__).resolve().parents[2] / "policies" / name
+    return path if (path / "config.json").is_file() else None

@@ -51,3 +51,14 @@ def test_eval_prints_the_score_card_of_a_committed_policy(ms_human_dir, monkeypa
     assert fall_only["passive"]["upright_s_mean"] < 1.0 and fall_only["passive"]["ended"]["fall"] == 1
     assert fall_only["policy"]["ended"]["tracking"] == 0  # only the fall test ends a fall-only episode
     assert main(["eval", str(POLICIES / "legs-walk-tsht-long"), "--seed", "100998", "--episodes", "5"]) == 2  # its own
+
+
+def test_the_demo_films_the_committed_walking_policy_of_its_model(ms_human_dir, monkeypatch, tmp_path):
+    from mshuman.analysis.demo import walking_policy
+
+    monkeypatch.setenv("MSHUMAN_HOME", str(ms_human_dir))
+    walking = walking_policy("ms-human-700-locomotion", tmp_path / "walking.mp4", 0.2, can_render=False)
+    assert walking["policy"].endswith("policies/legs-walk-tsht-long") and walking["video"] is None
+    assert walking["fall_only"]["episodes"] == 10 and walking["fall_only"]["upright_s_mean"] > 5.0  # its card
+    note = walking_policy("myofullbody", tmp_path / "w.mp4", 0.2, can_render=False)["note"]
+    assert "no committed policy walks on myofullbody" in note and "mshuman eval policies/legs-walk-tsht-long" in note

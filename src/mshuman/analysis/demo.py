@@ -21,6 +21,9 @@ from mshuman.errors import MshumanError
 DEMO_JOINTS = ("hip_flexion", "knee_angle", "ankle_angle")
 DEMO_MODEL = "ms-human-700-locomotion"  # the demo's model when no model is named and its files are found
 DEMO_CARD_SECONDS = 10.0  # the fall-test-only episodes of the demo's score card, s
+# model -> the committed policy that walks on it (policies/<name>, with the score card it was committed with)
+WALKING_POLICIES = {"ms-human-700-locomotion": "legs-walk-tsht-long"}
+CARD_FILE = "scorecard.json"  # `mshuman eval POLICY --episodes 10 --seed 7 --json`, beside a committed policy
 
 
 def plot_joint_angles(episode: dict, model: mujoco.MjModel, joint_names: dict[str, str], path: str | Path,
@@ -116,7 +119,9 @@ def run_demo(out: str | Path = "mshuman-demo", *, model: str | None = None, mode
     joints = plot_joint_angles(longest, base.model, base.profile.joint_names, out / "joint_angles.png",
                                title=f"TSHT after {metrics['env_steps']} steps ({metrics['model']}), "
                                      f"longest of {len(eps)} episodes")
+    walking = walking_policy(metrics["model"], out / "walking.mp4", video_seconds, can_render=not no_video)
     summary = {
+        "walking_policy": walking,
         "run": str(run_dir), "model": metrics["model"], "model_note": metrics["model_note"],
         "env_steps": metrics["env_steps"], "wall_time_s": metrics["wall_time_s"],
         "max_eval_return": metrics["max_eval_return"], "final_eval_return": metrics["final_eval_return"],
@@ -130,6 +135,37 @@ def run_demo(out: str | Path = "mshuman-demo", *, model: str | None = None, mode
     write_json_atomic(out / "summary.json", summary)
     env.close()
     return summary
+
+
+def walking_policy(model: str, path: Path, seconds: float, can_render: bool = True) -> dict:
+    """The committed policy that walks on ``model`` (:data:`WALKING_POLICIES`), filmed into ``path`` for
+    ``seconds``, with the fall-test-only row of the score card it was committed with; ``{"note": ...}`` saying
+    which command shows walking where there is none here."""
+    import json
+
+    from mshuman.paths import committed_policy
+    from mshuman.training.evaluation import load_policy
+
+    name = WALKING_POLICIES.get(model)
+    where = committed_policy(name) if name else None
+    if where is None:
+        legs = WALKING_POLICIES["ms-human-700-locomotion"]
+        return {"note": (f"no committed policy walks on {model}" if name is None else
+                         f"policies/{name} is not in this installation") +
+                f"; on the MS-Human-700 legs model (mshuman models download ms-human-700), policies/{legs} does: "
+                f"mshuman eval policies/{legs} --episodes 10 --seed 7"}
+    print(f"demo: filming the committed walking policy {where} ...", file=sys.stderr)
+    env, predict = load_policy(where)
+    try:
+        video, video_s, _ = demo_video(env, predict, path, seconds, can_render=can_render)
+    finally:
+        env.close()
+    card = where / CARD_FILE
+    row = json.loads(card.read_text())["scorecard"]["fall_only"]["policy"] if card.is_file() else None
+    return {"policy": str(where), "video": str(video) if video else None, "video_seconds": video_s,
+            "scorecard": str(card) if row else None,
+            "fall_only": {k: row[k] for k in ("episodes", "upright_s_mean", "episodes_upright_full",
+                                              "gait_cycles_mean", "speed_ratio", "stride_ratio")} if row else None}
 
 
 def demo_video(env, predict, path: Path, seconds: float, can_render: bool = True) -> tuple[Path | None, float, list]:
@@ -173,7 +209,24 @@ def print_summary(summary: dict) -> None:
          "  video           none: offscreen rendering is not available here (the message above says what to "
          "install)"),
         f"  TensorBoard     tensorboard --logdir {summary['tensorboard']}",
+        *_walking_lines(summary.get("walking_policy") or {}),
         ("  A run this short does not walk; docs/training.md gives the budgets and times of longer runs "
          "(mshuman train --collect-steps M --train-steps N)."),
     ]
     print("\n".join(lines))
+
+
+def _walking_lines(walking: dict) -> list[str]:
+    if "note" in walking:
+        return [f"  walking         {walking['note']}"]
+    if not walking:
+        return []
+    lines = [f"  walking         {walking['policy']}: a committed policy that walks"]
+    if walking.get("fall_only"):
+        r = walking["fall_only"]
+        lines.append(f"                  its score card ({walking['scorecard']}), fall test only: {r['upright_s_mean']:.1f} s "
+                     f"upright, {r['episodes_upright_full']}/{r['episodes']} episodes to 20 s, "
+                     f"{r['gait_cycles_mean']:.1f} gait cycles, {r['speed_ratio']:.2f}x the reference's speed")
+    lines.append(f"                  video {walking['video']} ({walking['video_seconds']:.1f} s)" if walking.get("video")
+                 else "                  video: none (no offscreen rendering here)")
+    return lines
