@@ -24,8 +24,8 @@ def test_a_warm_started_stage_begins_with_the_source_policy(tmp_path):
     metrics = train(tiny_config("walk", "e2e", init_from=str(source), **{"sac.learning_starts": 10_000}),
                     tmp_path / "warm", progress=False)
     assert metrics["complete"]
-    src, src_params = _params(source / "collect" / "model.zip")
-    warm, warm_params = _params(tmp_path / "warm" / "collect" / "model.zip")
+    src, src_params = _params(source / "train" / "model.zip")
+    warm, warm_params = _params(tmp_path / "warm" / "train" / "model.zip")
     assert src_params.keys() == warm_params.keys()
     assert all(torch.equal(src_params[k], warm_params[k]) for k in src_params)
     assert torch.equal(src.log_ent_coef, warm.log_ent_coef)
@@ -34,8 +34,11 @@ def test_a_warm_started_stage_begins_with_the_source_policy(tmp_path):
     assert "starting from the policy" in log and str(source) in log
     # a fresh run with the same seed does not start there
     train(tiny_config("walk", "e2e", **{"sac.learning_starts": 10_000, "seed": 1}), tmp_path / "fresh", progress=False)
-    _, fresh = _params(tmp_path / "fresh" / "collect" / "model.zip")
+    _, fresh = _params(tmp_path / "fresh" / "train" / "model.zip")
     assert not all(torch.equal(src_params[k], fresh[k]) for k in src_params)
-    with pytest.raises(MshumanError, match="acts through"):  # tsht's first stage acts on muscle clusters, e2e on muscles
-        train(tiny_config("walk", "tsht", init_from=str(source)), tmp_path / "other", progress=False)
+    with pytest.raises(MshumanError, match="acts through"):  # the same muscles, another excitation mapping
+        train(tiny_config("walk", "e2e", init_from=str(source), action_mapping="affine"), tmp_path / "other",
+              progress=False)
+    with pytest.raises(MshumanError, match="its method has no 'collect' stage"):  # tsht starts with collect
+        train(tiny_config("walk", "tsht", init_from=str(source)), tmp_path / "tsht", progress=False)
     assert np.isfinite(metrics["max_eval_return"])

@@ -379,6 +379,10 @@ class _Trainer:
         best policy when it has one, else its final model. Refused with one line when it has no such stage or
         acts in another action space than this run's representation."""
         source = RunDirectory.open(self.config.init_from)
+        stages = [s.name for s in METHODS[source.config().method].stages]
+        if stage.name not in stages:
+            raise MshumanError(f"init_from {self.config.init_from}: its method has no {stage.name!r} stage (its stages: "
+                               f"{', '.join(stages)}); give a run or policy whose method starts with {stage.name}")
         try:
             name, path = source.policy_file(stage.name, best=True)
         except MshumanError:
