@@ -41,4 +41,5 @@ def test_a_warm_started_stage_begins_with_the_source_policy(tmp_path):
               progress=False)
     with pytest.raises(MshumanError, match="its method has no 'collect' stage"):  # tsht starts with collect
         train(tiny_config("walk", "tsht", init_from=str(source)), tmp_path / "tsht", progress=False)
+    assert not (tmp_path / "other").exists() and not (tmp_path / "tsht").exists()  # refused before the run exists
     assert np.isfinite(metrics["max_eval_return"])

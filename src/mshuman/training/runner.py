@@ -79,6 +79,8 @@ def train(config: TrainConfig, out: str | Path, *, force: bool = False, progress
     config.validate()
     check_device(config.device)
     check_backend(config)
+    if config.init_from:
+        init_source_of(config)  # a source that cannot start this run is refused before the run exists
     # a bad model or reference, or a disk without room, fails here, before the run exists
     _check_disk(config, out, "one checkpoint of this run")
     run = RunDirectory.create(out, force=force)
@@ -87,6 +89,34 @@ def train(config: TrainConfig, out: str | Path, *, force: bool = False, progress
         return _Trainer(config, run, progress, time_limit_s).run()
     finally:
         run.unlock()
+
+
+def init_source_of(config: TrainConfig) -> tuple[Path, dict]:
+    """(model file, representation meta) of the policy ``config.init_from`` names for the run's first stage: that
+    run's (or packed policy's) stage of the same name, its best policy when it has one, else its final model.
+    Refused with one line when it has no such stage, acts through another kind of representation or excitation
+    mapping, or lacks the observation statistics the run needs."""
+    first = METHODS[config.method].stages[0]
+    source = RunDirectory.open(config.init_from)
+    stages = [s.name for s in METHODS[source.config().method].stages]
+    if first.name not in stages:
+        raise MshumanError(f"init_from {config.init_from}: its method has no {first.name!r} stage (its stages: "
+                           f"{', '.join(stages)}); give a run or policy whose method starts with {first.name}")
+    try:
+        name, path = source.policy_file(first.name, best=True)
+    except MshumanError:
+        name, path = source.policy_file(first.name)
+    meta_file = source.stage_dir(name) / "representation" / META_FILE
+    meta = read_json(meta_file, dict) if meta_file.is_file() else {}
+    wanted = {"kind": first.representation, "mapping": config.action_mapping}
+    if {k: meta.get(k) for k in wanted} != wanted:
+        raise MshumanError(f"init_from {config.init_from}: its {name} stage acts through "
+                           f"{ {k: meta.get(k) for k in wanted} }, this run's through {wanted}; give a policy of the "
+                           "same method and action mapping")
+    if config.normalize_obs and not (path.parent / NORMALIZER_FILE).is_file():
+        raise MshumanError(f"init_from {config.init_from}: {path.parent} has no {NORMALIZER_FILE}, the observation "
+                           "statistics its policy was trained with")
+    return path, meta
 
 
 def resume(run_dir: str | Path, *, progress: bool = True, time_limit_s: float | None = None) -> dict:
@@ -375,29 +405,15 @@ class _Trainer:
         return rep_dir
 
     def init_source(self, stage: Stage, rep_dir: Path) -> Path:
-        """The model file ``init_from`` names for the first stage: that run's (or packed policy's) same stage, its
-        best policy when it has one, else its final model. Refused with one line when it has no such stage or
-        acts in another action space than this run's representation."""
-        source = RunDirectory.open(self.config.init_from)
-        stages = [s.name for s in METHODS[source.config().method].stages]
-        if stage.name not in stages:
-            raise MshumanError(f"init_from {self.config.init_from}: its method has no {stage.name!r} stage (its stages: "
-                               f"{', '.join(stages)}); give a run or policy whose method starts with {stage.name}")
-        try:
-            name, path = source.policy_file(stage.name, best=True)
-        except MshumanError:
-            name, path = source.policy_file(stage.name)
-        theirs = source.stage_dir(name) / "representation" / META_FILE
+        """The model file ``init_from`` names for the first stage (:func:`init_source_of`), also refused when its
+        action space differs from this run's representation in size (another model)."""
+        path, other = init_source_of(self.config)
         mine = read_json(rep_dir / META_FILE, dict)
-        other = read_json(theirs, dict) if theirs.is_file() else {}
         keys = ("kind", "dim", "n_muscles", "mapping")
         if {k: other.get(k) for k in keys} != {k: mine.get(k) for k in keys}:
-            raise MshumanError(f"init_from {self.config.init_from}: its {name} stage acts through "
+            raise MshumanError(f"init_from {self.config.init_from}: its {stage.name} stage acts through "
                                f"{ {k: other.get(k) for k in keys} }, this run's through { {k: mine.get(k) for k in keys} }; "
                                "give a policy of the same model, method and action mapping")
-        if self.config.normalize_obs and not (path.parent / NORMALIZER_FILE).is_file():
-            raise MshumanError(f"init_from {self.config.init_from}: {path.parent} has no {NORMALIZER_FILE}, the "
-                               "observation statistics its policy was trained with")
         return path
 
     def run_stage(self, stage: Stage, offset: int) -> None:
