@@ -36,7 +36,7 @@ def test_eval_prints_the_score_card_of_a_committed_policy(ms_human_dir, monkeypa
     assert main(["eval", str(POLICIES / "legs-walk-tsht-long"), "--episodes", "1", "--seed", "7", "--seconds", "3",
                  "--no-progress", "--json"]) == 0
     res = json.loads(capsys.readouterr().out)
-    assert res["policy_source"].startswith("the collect stage's best-evaluated policy at 500000 steps, packed from")
+    assert res["policy_source"].startswith("the collect stage's best-evaluated policy at 950000 steps, packed from")
     card = res["scorecard"]
     assert card["seeds"] == [7] and card["selection_seeds"] == list(range(101_000, 101_005))
     assert {"speed_mps", "stride_m"} <= set(card["reference"])
