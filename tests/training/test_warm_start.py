@@ -36,6 +36,16 @@ def test_a_warm_started_stage_begins_with_the_source_policy(tmp_path):
     train(tiny_config("walk", "e2e", **{"sac.learning_starts": 10_000, "seed": 1}), tmp_path / "fresh", progress=False)
     _, fresh = _params(tmp_path / "fresh" / "train" / "model.zip")
     assert not all(torch.equal(src_params[k], fresh[k]) for k in src_params)
+    # from a policy packed --actor-only (critics zeroed): the actor only, the critics fresh (zeros never learn)
+    from mshuman.training.rundir import pack_policy
+
+    pack_policy(source, tmp_path / "actor", actor_only=True)
+    train(tiny_config("walk", "e2e", init_from=str(tmp_path / "actor"), **{"sac.learning_starts": 10_000}),
+          tmp_path / "from-actor", progress=False)
+    _, from_actor = _params(tmp_path / "from-actor" / "train" / "model.zip")
+    actor_keys = [k for k in src_params if k.startswith("actor.")]
+    assert actor_keys and all(torch.equal(src_params[k], from_actor[k]) for k in actor_keys)
+    assert all(from_actor[k].abs().sum() > 0 for k in from_actor if k.startswith("critic.") and k.endswith("weight"))
     with pytest.raises(MshumanError, match="acts through"):  # the same muscles, another excitation mapping
         train(tiny_config("walk", "e2e", init_from=str(source), action_mapping="affine"), tmp_path / "other",
               progress=False)

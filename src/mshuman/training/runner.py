@@ -461,7 +461,8 @@ class _Trainer:
             replay_seq = -1
             model = self.algo.build(cfg, vec, budget, cfg.seed + 1000 * stage_index)
             if init is not None:
-                warm_start(model, init)
+                packed = RunDirectory.open(cfg.init_from).read_json("packed.json") or {}
+                warm_start(model, init, actor_only=bool(packed.get("actor_only")))
                 model.policy_warmup = True
             episodes_before = int(self.state["episodes"])
             self.evals = [r for r in self.evals if r["stage"] != stage.name]  # rows of a killed, uncheckpointed try

@@ -61,17 +61,21 @@ def wrap_normalizer(vec, config, saved_dir: Path | None = None):
                gamma=float(config.sac.gamma))
 
 
-def warm_start(model, source: Path) -> None:
+def warm_start(model, source: Path, actor_only: bool = False) -> None:
     """Copy the networks, optimizer moments and entropy coefficient of the SB3 model saved at ``source`` into
     ``model`` (built with the run's own hyper-parameters, schedule and step count 0): the first stage of a run
     with ``init_from``. SB3's ``set_parameters`` takes the state dicts; the learnt log α, a torch variable SB3
-    keeps outside them, is copied here. A file whose networks differ in shape is one :class:`MshumanError`."""
+    keeps outside them, is copied here. ``actor_only`` (a policy packed with ``--actor-only``, whose critics and
+    moments are zeros): only the actor's weights, the critics and optimizers stay freshly initialised (zero
+    weights would never learn). A file whose networks differ in shape is one :class:`MshumanError`."""
     import torch
     from stable_baselines3.common.save_util import load_from_zip_file
 
     try:
         _, params, variables = load_from_zip_file(str(source), device=model.device)
-        model.set_parameters(params, exact_match=True, device=model.device)
+        if actor_only:
+            params = {"policy": {k: v for k, v in params["policy"].items() if k.startswith("actor.")}}
+        model.set_parameters(params, exact_match=not actor_only, device=model.device)
     except (RuntimeError, KeyError, ValueError) as exc:
         raise MshumanError(f"init_from {source}: its networks do not fit this run's ({type(exc).__name__}: "
                            f"{str(exc).splitlines()[0]}); give a policy trained with the same task, representation "
