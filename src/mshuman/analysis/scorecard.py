@@ -208,8 +208,8 @@ def scorecard(run: str | Path, *, episodes: int = 10, seed: int = 0, seconds: fl
               progress: bool = True, video_frames: list | None = None, render_every: int = VIDEO_EVERY,
               muscles: bool = False, config: AnalysisConfig | None = None) -> dict:
     """The score card of a run's (or packed policy's) policy, with the passive and random bodies (module
-    docstring), and the task-settings episodes behind it (``episodes``: one dict per policy and setting, as
-    :func:`mshuman.training.evaluation.rollout` returns them, without the per-step arrays).
+    docstring): ``seeds``, ``selection_seeds``, ``reference``, ``model``, ``stage`` and per setting the rows of
+    :func:`card_row`, each with its episodes' ``returns``, ``lengths`` and ``tracking_rms``.
 
     ``video_frames``: a list the policy's task-settings episodes are rendered into (a frame every
     ``render_every`` control steps, muscle paths drawn when ``muscles``).
@@ -217,7 +217,7 @@ def scorecard(run: str | Path, *, episodes: int = 10, seed: int = 0, seconds: fl
     from tqdm import tqdm
 
     from mshuman.envs.playback import reference_playback
-    from mshuman.training.evaluation import baseline_predict, load_policy, task_of
+    from mshuman.training.evaluation import baseline_predict, load_policy, selection_seeds, task_of
     from mshuman.training.rundir import RunDirectory
 
     if not (math.isfinite(seconds) and seconds > 0):
@@ -226,10 +226,7 @@ def scorecard(run: str | Path, *, episodes: int = 10, seed: int = 0, seconds: fl
     config_of_run = RunDirectory.open(run).config()
     seeds = check_seeds(config_of_run, seed, episodes)
     settings = list(settings or [])
-    card: dict = {"seeds": seeds, "selection_seeds": [], "seconds": float(seconds)}
-    from mshuman.training.evaluation import selection_seeds
-
-    card["selection_seeds"] = selection_seeds(config_of_run)
+    card: dict = {"seeds": seeds, "selection_seeds": selection_seeds(config_of_run), "seconds": float(seconds)}
     bar = tqdm(total=len(SETTINGS) * len(POLICIES) * len(seeds), unit="episode", disable=not progress,
                file=sys.stderr, dynamic_ncols=True, desc="score card")
     stage_name, period = None, float("nan")  # the reference's period, read in the first setting
