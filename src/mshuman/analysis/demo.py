@@ -74,11 +74,10 @@ def run_demo(out: str | Path = "mshuman-demo", *, model: str | None = None, mode
     """
     from mshuman.analysis.comparison import load_run, plot_learning_curves
     from mshuman.models.rendering import rendering_problem
-    from mshuman.training.config import apply_overrides, preset
     from mshuman.analysis.scorecard import evaluate_with_card
     from mshuman.models.registry import locate
+    from mshuman.training.config import TrainConfig, apply_overrides, preset
     from mshuman.training.evaluation import load_policy
-    from mshuman.training.config import TrainConfig
     from mshuman.training.runner import resume, train
 
     out = Path(out)
@@ -161,11 +160,13 @@ def walking_policy(model: str, path: Path, seconds: float, can_render: bool = Tr
     finally:
         env.close()
     card = where / CARD_FILE
-    row = json.loads(card.read_text())["scorecard"]["fall_only"]["policy"] if card.is_file() else None
+    saved = json.loads(card.read_text())["scorecard"] if card.is_file() else None
+    row = saved["fall_only"]["policy"] if saved else None
     return {"policy": str(where), "video": str(video) if video else None, "video_seconds": video_s,
             "scorecard": str(card) if row else None,
-            "fall_only": {k: row[k] for k in ("episodes", "upright_s_mean", "episodes_upright_full",
-                                              "gait_cycles_mean", "speed_ratio", "stride_ratio")} if row else None}
+            "fall_only": {"seconds": saved["seconds"], **{k: row[k] for k in (
+                "episodes", "upright_s_mean", "episodes_upright_full", "gait_cycles_mean", "speed_ratio",
+                "stride_ratio")}} if row else None}
 
 
 def demo_video(env, predict, path: Path, seconds: float, can_render: bool = True) -> tuple[Path | None, float, list]:
@@ -225,7 +226,7 @@ def _walking_lines(walking: dict) -> list[str]:
     if walking.get("fall_only"):
         r = walking["fall_only"]
         lines.append(f"                  its score card ({walking['scorecard']}), fall test only: {r['upright_s_mean']:.1f} s "
-                     f"upright, {r['episodes_upright_full']}/{r['episodes']} episodes to 20 s, "
+                     f"upright, {r['episodes_upright_full']}/{r['episodes']} episodes to {r['seconds']:g} s, "
                      f"{r['gait_cycles_mean']:.1f} gait cycles, {r['speed_ratio']:.2f}x the reference's speed")
     lines.append(f"                  video {walking['video']} ({walking['video_seconds']:.1f} s)" if walking.get("video")
                  else "                  video: none (no offscreen rendering here)")

@@ -44,7 +44,7 @@ class Rollout:
             with a force threshold when present).
         assist: (T,) root-assist force as a fraction of body weight (:mod:`mshuman.envs.assist`); optional.
         label: what produced it (method or policy name), used in legends.
-        episode: episode facts (``return``, ``length``, ``terminated``, ``seed``) when known.
+        episode: episode facts (``return``, ``length``, ``terminated``, ``end``: why it ended, ``seed``) when known.
     """
 
     time: np.ndarray
@@ -131,7 +131,7 @@ class Rollout:
         ref = pick("reference_qpos", "ref_qpos")
         if ref is not None and not np.isfinite(np.asarray(ref, dtype=float)).any():
             ref = None  # the task had no reference (rows of NaN)
-        episode = {k: steps[k] for k in ("return", "length", "terminated", "seed") if k in steps}
+        episode = {k: steps[k] for k in ("return", "length", "terminated", "end", "seed") if k in steps}
         return cls(time=time, qpos=qpos, contact=np.asarray(contact, dtype=bool), pelvis_pos=pelvis, foot_pos=feet,
                    torso_pos=torso, act=pick("act"), ctrl=pick("ctrl"), qvel=pick("qvel"),
                    ref_qpos=ref, reward=pick("reward", "rewards"), assist=pick("assist_force"),
@@ -238,12 +238,6 @@ def _trunk_and_feet(model: mujoco.MjModel, profile: Profile, qpos: np.ndarray):
     has_torso = "torso" in profile.key_bodies
     out = key_body_positions(model, profile, qpos, ("pelvis", "foot_r", "foot_l") + (("torso",) if has_torso else ()))
     return out[:, 0], out[:, 1:3], (out[:, 3] if has_torso else None)
-
-
-def body_positions(model: mujoco.MjModel, profile: Profile, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World positions (m) of the pelvis, (T, 3), and the right and left foot bodies, (T, 2, 3), from qpos."""
-    out = key_body_positions(model, profile, qpos, ("pelvis", "foot_r", "foot_l"))
-    return out[:, 0], out[:, 1:]
 
 
 def geometric_contact(model: mujoco.MjModel, profile: Profile, qpos: np.ndarray, tolerance: float = 0.01,

@@ -69,11 +69,7 @@ def _policy_rollouts(run: Path, episodes: int, seed: int, progress: bool, settin
     if progress:
         print(f"rolling out {episodes} episode(s) of {run} ...", file=sys.stderr)
     dicts = rollout(env, predict, episodes, seed)
-    rollouts = []
-    for d in dicts:
-        ro = Rollout.from_dict(d, model, profile, label=label)
-        ro.episode["end"] = d["end"]
-        rollouts.append(ro)
+    rollouts = [Rollout.from_dict(d, model, profile, label=label) for d in dicts]
     return model, profile, reference, rollouts, label, muscle_ids, predict.stage
 
 

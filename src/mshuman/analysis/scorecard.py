@@ -198,9 +198,7 @@ def _as_rollout(ep: dict, model, profile, control_dt: float, label: str) -> Roll
         steps = {k: (np.concatenate([v, v]) if isinstance(v, np.ndarray) and len(v) == 1 else v)
                  for k, v in ep.items()}
         steps["time"] = float(ep["time"][0]) + np.array([-control_dt, 0.0])
-    ro = Rollout.from_dict(steps, model, profile, label=label)
-    ro.episode = {"length": int(ep["length"]), "end": ep["end"], "return": ep["return"], "seed": ep["seed"]}
-    return ro
+    return Rollout.from_dict(steps, model, profile, label=label)
 
 
 def scorecard(run: str | Path, *, episodes: int = 10, seed: int = 0, seconds: float = DEFAULT_SECONDS,

@@ -404,9 +404,10 @@ class _Trainer:
             rep.save(rep_dir)
         return rep_dir
 
-    def init_source(self, stage: Stage, rep_dir: Path) -> Path:
-        """The model file ``init_from`` names for the first stage (:func:`init_source_of`), also refused when its
-        action space differs from this run's representation in size (another model)."""
+    def init_source(self, stage: Stage, rep_dir: Path) -> tuple[Path, bool]:
+        """The model file ``init_from`` names for the first stage and whether it was packed ``--actor-only``
+        (:func:`init_source_of`), also refused when its action space differs from this run's representation
+        in size (another model)."""
         path, other = init_source_of(self.config)
         mine = read_json(rep_dir / META_FILE, dict)
         keys = ("kind", "dim", "n_muscles", "mapping")
@@ -414,7 +415,8 @@ class _Trainer:
             raise MshumanError(f"init_from {self.config.init_from}: its {stage.name} stage acts through "
                                f"{ {k: other.get(k) for k in keys} }, this run's through { {k: mine.get(k) for k in keys} }; "
                                "give a policy of the same model, method and action mapping")
-        return path
+        packed = RunDirectory.open(self.config.init_from).read_json("packed.json") or {}
+        return path, bool(packed.get("actor_only"))
 
     def run_stage(self, stage: Stage, offset: int) -> None:
         from stable_baselines3.common.callbacks import CallbackList
@@ -429,7 +431,8 @@ class _Trainer:
         eval_env = load_representation(self.envs.eval_task(), rep_dir)
         vec = self.envs.training_vec_env(rep_dir, sdir / "monitor", self.session)
         ckpt = run.latest_checkpoint(stage.name)
-        init = self.init_source(stage, rep_dir) if ckpt is None and stage_index == 0 and cfg.init_from else None
+        init, actor_only = (self.init_source(stage, rep_dir) if ckpt is None and stage_index == 0 and cfg.init_from
+                            else (None, False))
         # running observation statistics, restored from the checkpoint (or the warm start's policy)
         vec = wrap_normalizer(vec, cfg, ckpt if init is None else init.parent)
         normalize = vec.normalize_obs if cfg.normalize_obs else (lambda o: o)
@@ -461,8 +464,7 @@ class _Trainer:
             replay_seq = -1
             model = self.algo.build(cfg, vec, budget, cfg.seed + 1000 * stage_index)
             if init is not None:
-                packed = RunDirectory.open(cfg.init_from).read_json("packed.json") or {}
-                warm_start(model, init, actor_only=bool(packed.get("actor_only")))
+                warm_start(model, init, actor_only=actor_only)
                 model.policy_warmup = True
             episodes_before = int(self.state["episodes"])
             self.evals = [r for r in self.evals if r["stage"] != stage.name]  # rows of a killed, uncheckpointed try
