@@ -16,9 +16,9 @@ import mshuman
 SRC = Path(mshuman.__file__).resolve().parent
 
 # package -> the packages it may import (besides itself); "mshuman" is the root package (it registers the envs)
-BASE = {"errors", "io", "paths", "settings"}
+BASE = {"errors", "io", "paths", "settings", "cores"}
 MAY_IMPORT = {
-    "errors": set(), "io": {"errors"}, "paths": {"errors"}, "settings": {"errors"},
+    "errors": set(), "io": {"errors"}, "paths": {"errors"}, "settings": {"errors"}, "cores": set(),
     "models": BASE,
     "motion": BASE | {"models"},
     "export": BASE | {"models"},

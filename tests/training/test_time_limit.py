@@ -89,3 +89,64 @@ def test_ctrl_c_stops_at_the_next_update_with_a_checkpoint(tmp_path, monkeypatch
     monkeypatch.undo()
     done = resume(run, progress=False)
     assert done["complete"] is True and done["env_steps"] == 96 + 96
+
+
+def test_a_second_ctrl_c_during_the_checkpoint_write_waits_for_it(tmp_path, monkeypatch):
+    """Ctrl-C, then Ctrl-C again while that stop's checkpoint is being written: the write finishes (no
+    traceback from inside it), the run stops there and resumes to the uninterrupted step count."""
+    from mshuman.training.rundir import RunDirectory
+
+    on_step, save = StopCallback._on_step, RunDirectory.save_checkpoint
+    written = []
+
+    def step_and_interrupt(self):
+        if self.model.num_timesteps == STOP_AT - 4:
+            signal.raise_signal(signal.SIGINT)
+        return on_step(self)
+
+    def save_interrupted(self, *args, **kwargs):
+        signal.raise_signal(signal.SIGINT)  # the second Ctrl-C, in the middle of the write
+        out = save(self, *args, **kwargs)
+        written.append(args[1])
+        return out
+
+    monkeypatch.setattr(StopCallback, "_on_step", step_and_interrupt)
+    monkeypatch.setattr(RunDirectory, "save_checkpoint", save_interrupted)
+    run = tmp_path / "run"
+    first = train(tiny_config("walk", "e2e"), run, progress=False)
+    assert first["stopped"] == "interrupt" and written == [STOP_AT]
+    assert json.loads((run / "train" / "checkpoints" / "latest.json").read_text())["step"] == STOP_AT
+    assert "stopping once it is written" in (run / "train.log").read_text()
+    monkeypatch.undo()
+    assert resume(run, progress=False)["env_steps"] == 96 + 96
+
+
+def test_a_dead_worker_stops_the_run_with_one_line_and_it_resumes(tmp_path, monkeypatch, capsys):
+    """A worker process killed mid-stage: one line naming it, the last checkpoint and the resume command."""
+    import os
+
+    from mshuman.training.config import apply_overrides
+    from mshuman.training.workers import WorkerVecEnv
+
+    on_step = StopCallback._on_step
+
+    def step_and_kill(self):
+        if self.model.num_timesteps == STOP_AT:
+            venv = self.model.get_env()
+            while not isinstance(venv, WorkerVecEnv):
+                venv = venv.venv
+            os.kill(venv.processes[0].pid, signal.SIGKILL)
+            venv.processes[0].join(5)
+        return on_step(self)
+
+    monkeypatch.setattr(StopCallback, "_on_step", step_and_kill)
+    config = apply_overrides(tiny_config("walk", "e2e"), {"vec_env": "workers", "n_workers": 2, "n_envs": 2,
+                                                               "checkpoint_freq": 48})
+    run = tmp_path / "run"
+    with pytest.raises(MshumanError, match=r"worker process 0 \(pid \d+\) was killed by signal 9 \(SIGKILL\); its last "
+                                           r"checkpoint is the train stage's at step 48; continue with: mshuman train "
+                                           r"--resume"):
+        train(config, run, progress=False)
+    monkeypatch.undo()
+    done = resume(run, progress=False)
+    assert done["complete"] is True and done["env_steps"] == 96 + 96

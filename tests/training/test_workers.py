@@ -124,3 +124,65 @@ def test_update_threads_are_set_for_updates_only():
         torch.set_num_threads(before)
     assert seen and set(seen) == {2}
     assert after == 1  # sampling keeps the process's own setting
+
+
+class _Raising(gym.Wrapper):
+    """CartPole whose 5th step raises, as an env whose engine fails."""
+
+    def __init__(self):
+        super().__init__(gym.make("CartPole-v1"))
+        self.n = 0
+
+    def step(self, action):
+        self.n += 1
+        if self.n == 5:
+            raise ValueError("engine failed at step 5")
+        return self.env.step(action)
+
+
+def test_a_killed_worker_is_named_and_close_returns():
+    import os
+    import signal
+
+    from mshuman.training.workers import WorkerFailed
+
+    vec = WorkerVecEnv([_cartpole] * 4, n_workers=2)
+    vec.reset()
+    victim = vec.processes[1]
+    os.kill(victim.pid, signal.SIGKILL)
+    victim.join(5)
+    with pytest.raises(WorkerFailed, match=rf"worker process 1 \(pid {victim.pid}\) was killed by signal 9 \(SIGKILL\)"):
+        for _ in range(3):
+            vec.step(np.zeros(4, dtype=int))
+    vec.close()
+    assert not any(p.is_alive() for p in vec.processes)
+
+
+def test_a_stopped_worker_is_named_after_its_grace():
+    import os
+    import signal
+
+    from mshuman.training.workers import WorkerFailed
+
+    vec = WorkerVecEnv([_cartpole] * 2, n_workers=2, stopped_s=1.0)
+    vec.reset()
+    pid = vec.processes[0].pid
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        with pytest.raises(WorkerFailed, match=rf"worker process 0 \(pid {pid}\) is stopped"):
+            vec.step(np.zeros(2, dtype=int))
+    finally:
+        vec.close()  # kills the stopped worker rather than waiting on it
+    assert not any(p.is_alive() for p in vec.processes)
+
+
+def test_an_exception_inside_a_worker_comes_back_as_its_message():
+    from mshuman.training.workers import WorkerFailed
+
+    vec = WorkerVecEnv([_cartpole, _Raising], n_workers=2)
+    vec.reset()
+    with pytest.raises(WorkerFailed, match=r"worker process 1 .* failed: ValueError: engine failed at step 5"):
+        for _ in range(5):
+            vec.step(np.zeros(2, dtype=int))
+    vec.close()
+    assert not any(p.is_alive() for p in vec.processes)

@@ -86,6 +86,9 @@ def os_error_message(exc: OSError) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from mshuman.cores import passive_openmp
+
+    passive_openmp()  # before any command loads torch (mshuman.cores)
     try:
         parser = build_parser()
     except RuntimeError as exc:  # MuJoCo refuses to import, e.g. MUJOCO_GL=typo
@@ -105,8 +108,8 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:  # the file system refused: an unwritable or impossible path, a full disk
         print(f"mshuman {args.command}: error: {os_error_message(exc)}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"mshuman {args.command}: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:  # Interrupted carries what was kept and how to go on
+        print(f"mshuman {args.command}: {exc or 'interrupted'}", file=sys.stderr)
         return 130
 
 

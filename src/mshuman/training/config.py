@@ -128,14 +128,14 @@ class TrainConfig:
     n_envs: int = 1  # parallel environments
     vec_env: str = "dummy"  # dummy (one process) | subproc (SB3, one process per env) | workers (n_envs envs on
     # n_workers processes, mshuman.training.workers) | warp (n_envs worlds, MuJoCo Warp)
-    n_workers: int = 0  # worker processes of vec_env = workers (0: one per CPU core, at most n_envs); speed only
+    n_workers: int = 0  # worker processes of vec_env = workers (0: one per free CPU core, at most n_envs); speed only
     warp_device: str = "cuda"  # Warp device of vec_env = warp: cuda | cuda:N | cpu (Warp's CPU device, slow)
     device_transitions: bool = True  # vec_env = warp: observations, normalisation and replay buffer stay torch tensors
     # on SAC's device (mshuman.training.device); False: SB3's NumPy VecEnv API and buffer (a host round trip per step)
     device: str = "auto"  # torch device of SAC: auto | cpu | cuda
-    torch_threads: int = 0  # torch CPU threads (0: torch's default; 1 avoids thread thrashing on busy CPUs)
+    torch_threads: int = 0  # torch CPU threads (0: one per CPU core that other programs leave free, mshuman.cores)
     update_threads: int | None = None  # torch threads during SAC updates, when the env workers wait (None: torch_threads;
-    # 0: one per CPU core)
+    # 0: one per free CPU core)
     overlap_updates: bool = False  # vec_env = workers: each SAC update runs while the workers compute the next vector
     # step (the actions one update behind; mshuman.training.algorithms.Timed); False: SB3's sample-then-update turns
     action_mapping: str = "affine"  # per-muscle/cluster action -> excitation: affine (a+1)/2 | sigmoid 5(a-0.5)
@@ -160,23 +160,24 @@ class TrainConfig:
     def total_steps(self) -> int:
         return int(self.collect_steps) + int(self.train_steps)
 
-    def worker_count(self) -> int:
-        """Processes stepping the training envs: ``n_workers`` (0: one per CPU core, at most ``n_envs``) for
-        ``vec_env = workers``, ``n_envs`` for ``subproc``, none (0) for the in-process ``dummy`` and ``warp``."""
+    def worker_count(self, cores=None) -> int:
+        """Processes stepping the training envs: ``n_workers`` (0: one per free CPU core of ``cores``, a
+        :class:`mshuman.cores.Cores`, or per usable core when None; at most ``n_envs``) for ``vec_env =
+        workers``, ``n_envs`` for ``subproc``, none (0) for the in-process ``dummy`` and ``warp``."""
         if self.vec_env == "workers":
-            import os
+            from mshuman.cores import usable_cores
 
-            return int(self.n_workers) or max(1, min(int(self.n_envs), os.cpu_count() or 1))
+            return int(self.n_workers) or max(1, min(int(self.n_envs), cores.free if cores else usable_cores()))
         return int(self.n_envs) if self.vec_env == "subproc" and self.n_envs > 1 else 0
 
-    def update_thread_count(self) -> int | None:
-        """Torch threads of the SAC updates: ``update_threads`` (0: one per CPU core), None to keep the
-        process's (``torch_threads``)."""
+    def update_thread_count(self, cores=None) -> int | None:
+        """Torch threads of the SAC updates: ``update_threads`` (0: one per free core of ``cores``, or per
+        usable core when None), None to keep the process's (``torch_threads``)."""
         if self.update_threads is None:
             return None
-        import os
+        from mshuman.cores import usable_cores
 
-        return int(self.update_threads) or (os.cpu_count() or 1)
+        return int(self.update_threads) or (cores.free if cores else usable_cores())
 
     def update_schedule(self) -> tuple[int, int]:
         """SB3's ``(train_freq, gradient_steps)``. With ``sac.env_steps_per_update`` = k: k a multiple of

@@ -148,8 +148,9 @@ class RunEnvs:
     each stage's representation decoding batched actions; evaluation and recording stay on the CPU task.
     """
 
-    def __init__(self, config):
+    def __init__(self, config, cores=None):
         self.config = config
+        self.cores = cores  # mshuman.cores.Cores measured at the session's start (None: every usable core free)
         self._train_bases: list[StepTimer] | None = None
         self._eval_base: gym.Env | None = None
         self._vec = None
@@ -191,9 +192,14 @@ class RunEnvs:
         elif cfg.vec_env == "workers":
             from mshuman.training.workers import WorkerVecEnv
 
-            check_worker_memory(cfg.worker_count(), envs=cfg.n_envs)
+            from mshuman.training.workers import SPIN_S
+
+            workers = cfg.worker_count(self.cores)
+            check_worker_memory(workers, envs=cfg.n_envs)
             fns = [partial(_stage_env, cfg.to_dict(), str(rep_dir), f) for f in files]
-            self._vec = WorkerVecEnv(fns, cfg.worker_count())
+            # a worker polls between steps only where a core is free for it (mshuman.training.workers)
+            spin = SPIN_S if self.cores is None or self.cores.spare >= workers - 0.5 else 0.0
+            self._vec = WorkerVecEnv(fns, workers, spin_s=spin)
         elif cfg.vec_env == "subproc" and cfg.n_envs > 1:
             check_worker_memory(cfg.n_envs)
             fns = [partial(_stage_env, cfg.to_dict(), str(rep_dir), f) for f in files]
@@ -211,7 +217,7 @@ class RunEnvs:
         if cfg.vec_env == "warp":
             return f"{cfg.n_envs} worlds batched on MuJoCo Warp ({cfg.warp_device})"
         if cfg.vec_env == "workers":
-            w = cfg.worker_count()
+            w = cfg.worker_count(self.cores)
             return f"{cfg.n_envs} env{'s' if cfg.n_envs > 1 else ''} on {w} worker process{'es' if w > 1 else ''}"
         if cfg.vec_env == "subproc" and cfg.n_envs > 1:
             return f"{cfg.n_envs} worker processes"

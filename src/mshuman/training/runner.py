@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-import os
 import signal
 import sys
 import time
@@ -37,7 +36,8 @@ from mshuman.actions import (
     make_representation,
 )
 from mshuman.actions.base import META_FILE
-from mshuman.errors import MshumanError
+from mshuman.cores import measure_cores
+from mshuman.errors import Interrupted, MshumanError
 from mshuman.io import check_free_space, read_json, save_npz_atomic
 from mshuman.training.algorithms import algorithm
 from mshuman.training.config import TrainConfig
@@ -46,6 +46,7 @@ from mshuman.training.methods import METHODS, Stage, stage_budget
 from mshuman.training.policies import matmul_dtype_warning
 from mshuman.training.evaluation import evaluate_baselines, evaluate_episodes, evaluation_seed, record_activations
 from mshuman.training.rundir import RunDirectory
+from mshuman.training.workers import WorkerFailed
 from mshuman.training.sac import (
     NORMALIZER_FILE,
     CheckpointCallback,
@@ -173,6 +174,34 @@ def _graceful_interrupt(stop: StopCallback, say):
             signal.signal(s, h)
 
 
+@contextlib.contextmanager
+def _finish_write(say, stopping=lambda: False):
+    """A checkpoint write runs to its end whatever signal comes: a Ctrl-C or SIGTERM during it is held, so the
+    write is never cut (its files are atomic anyway) and no traceback comes from inside it. Right after, a held
+    signal goes to the handler in place (a stop request at the next update, or Python's KeyboardInterrupt),
+    unless ``stopping()`` says a stop was already requested: the run then stops at this update, just written,
+    which is what the second Ctrl-C asked."""
+    held: list[int] = []
+
+    def hold(signum, frame):
+        held.append(signum)
+        say("signal received during a checkpoint write: stopping once it is written")
+
+    try:
+        previous = {s: signal.signal(s, hold) for s in (signal.SIGINT, signal.SIGTERM)}
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+        if not stopping():
+            for signum in dict.fromkeys(held):
+                signal.raise_signal(signum)
+
+
 def _check_disk(config: TrainConfig, path: Path | str, what: str) -> None:
     """Build the run's task (a bad model or reference fails here) and check that ``path``'s disk is writable
     and holds one checkpoint at most as large as the task's full observation and muscle count make it (a
@@ -267,12 +296,12 @@ class _Trainer:
         self.wall_before = float(state["wall_time_s"])
         self.timers = dict(state["timers"])
         self.evals = run.read_evals()
-        self.envs = RunEnvs(config)
+        self.cores = measure_cores()  # before this run starts anything: what other programs keep busy
+        self.envs = RunEnvs(config, self.cores)
         self.bar = None
-        if config.torch_threads > 0:
-            import torch
+        import torch
 
-            torch.set_num_threads(config.torch_threads)
+        torch.set_num_threads(config.torch_threads or self.cores.free)
 
     # ---- bookkeeping ------------------------------------------------------------------------------------
     def elapsed(self) -> float:
@@ -332,6 +361,11 @@ class _Trainer:
                         dynamic_ncols=True, file=sys.stderr, desc=f"{cfg.method} {cfg.task}")
         self.say(f"session {self.session}: {cfg.method} on {cfg.task} ({cfg.gym_id}), preset {cfg.preset}, "
                  f"M = {cfg.collect_steps}, N = {cfg.train_steps}, seed {cfg.seed}")
+        import torch
+
+        updates = cfg.update_thread_count(self.cores) or torch.get_num_threads()
+        self.say(f"{self.cores.describe()}: the training envs on {self.envs.describe()}, {torch.get_num_threads()} "
+                 f"torch thread(s), SAC's updates on {updates}")
         if (slow := matmul_dtype_warning(cfg.sac.matmul_dtype, cfg.device)) is not None:
             self.say(slow)
         task = self.envs.eval_task().unwrapped
@@ -350,7 +384,7 @@ class _Trainer:
                      f"length {b['random']['length_mean']:.0f}")
             n = sum(sum(x["lengths"]) for x in b.values())
             if n > 0 and dt > 0:  # a lower bound from the task's own rate: SAC's updates come on top
-                workers = min(cfg.n_envs, os.cpu_count() or 1)
+                workers = max(1, min(cfg.worker_count(self.cores), self.cores.usable))
                 seconds = (total - done_steps) / (n / dt * workers)
                 self.say(f"the task steps at {n / dt:.0f} env steps/s here (one process, the baselines' episodes): "
                          f"the {total - done_steps} steps left need at least {duration(seconds)} on {workers} worker(s), "
@@ -384,6 +418,15 @@ class _Trainer:
                      f"({metrics['wall_time_s']:.0f} s of training in all); continue with: "
                      f"mshuman train --resume {self.run_dir.path}")
             return metrics
+        except (KeyboardInterrupt, WorkerFailed) as exc:  # a second Ctrl-C, or a worker that died or hangs
+            why = "interrupted again (a second Ctrl-C): stopped at once" if isinstance(exc, KeyboardInterrupt) \
+                else f"stopped: {exc}"
+            message = (f"{why}; {self.last_checkpoint_note()}; continue with: mshuman train --resume "
+                       f"{self.run_dir.path}")
+            self.run_dir.log(f"[{time.strftime('%Y-%m-%d %H:%M:%S')}] {message}")
+            if isinstance(exc, KeyboardInterrupt):
+                raise Interrupted(message) from None
+            raise MshumanError(message) from None
         finally:
             self.bar.close()
             self.envs.close()
@@ -391,6 +434,18 @@ class _Trainer:
                  f"{metrics['env_steps']} env steps in {metrics['wall_time_s']:.0f} s "
                  f"({metrics['env_steps_per_s']:.1f} steps/s)")
         return metrics
+
+    def last_checkpoint_note(self) -> str:
+        """Where a resume would continue from: the last checkpoint of the unfinished stage, or a stage's end."""
+        for stage in self.method.stages:
+            if stage.name in self.state["stages"]:
+                continue
+            ckpt = self.run_dir.latest_checkpoint(stage.name)
+            if ckpt is None:
+                return f"the {stage.name} stage has no checkpoint yet (a resume starts it again)"
+            step = read_json(ckpt / "state.json", dict).get("step", "?")
+            return f"its last checkpoint is the {stage.name} stage's at step {step}"
+        return "every stage had finished"
 
     # ---- one SAC stage ------------------------------------------------------------------------------------
     def representation_dir(self, stage: Stage) -> Path:
@@ -472,7 +527,7 @@ class _Trainer:
                      f"{model.observation_space.shape[0]} observations) for {budget} env steps on {self.envs.describe()}"
                      + (f", starting from the policy {init}" if init is not None else ""))
         model.set_logger(configure(str(sdir / "tb"), ["tensorboard"]))
-        model.update_threads = cfg.update_thread_count()
+        model.update_threads = cfg.update_thread_count(self.cores)
         model.overlap_with(vec if cfg.overlap_updates else None)
         start_step = int(model.num_timesteps)
         self.rate_from = (offset + start_step, time.perf_counter())
@@ -495,9 +550,10 @@ class _Trainer:
             best = max((r["return_mean"] for r in self.evals if r["stage"] == stage.name), default=-np.inf)
             self.evals.append(row)
             if row["return_mean"] > best:  # the stage's best policy so far, kept beside the final one
-                run.save_best(stage.name, model, {k: row[k] for k in ("env_steps", "stage_steps", "return_mean",
-                                                                      "length_mean", "lengths")},
-                              save_extra=lambda d: save_normalizer(vec, d))
+                with _finish_write(self.say, lambda: limit.requested is not None):
+                    run.save_best(stage.name, model, {k: row[k] for k in ("env_steps", "stage_steps", "return_mean",
+                                                                          "length_mean", "lengths")},
+                                  save_extra=lambda d: save_normalizer(vec, d))
             self.state["eval_env_steps"] += int(np.sum(res["lengths"]))
             run.write_evals(self.evals)
             for k in ("return_mean", "length_mean", "tracking_rms_mean"):
@@ -517,10 +573,11 @@ class _Trainer:
             timers = self.current_timers(model, sim0, stage_timers)
             state = {"step": int(model.num_timesteps), "evals": self.evals, "wall_time_s": self.elapsed(),
                      "timers": timers, "episodes_before": episodes_before, "session": self.session}
-            _, replay["seq"] = run.save_checkpoint(stage.name, int(model.num_timesteps), model, state,
-                                                   save_extra=lambda d: (save_normalizer(vec, d),
-                                                                         save_sampling_state(model, vec, d)),
-                                                   replay_upto=replay["seq"], replay=self.algo.off_policy)
+            with _finish_write(self.say, lambda: limit.requested is not None):
+                _, replay["seq"] = run.save_checkpoint(stage.name, int(model.num_timesteps), model, state,
+                                                       save_extra=lambda d: (save_normalizer(vec, d),
+                                                                             save_sampling_state(model, vec, d)),
+                                                       replay_upto=replay["seq"], replay=self.algo.off_policy)
             stage_timers["checkpoints"] += time.perf_counter() - t
             run.log(f"checkpoint {stage.name} @ {model.num_timesteps} ({time.perf_counter() - t:.1f} s)")
 
@@ -549,8 +606,9 @@ class _Trainer:
         if not self.evals or self.evals[-1]["env_steps"] != offset + model.num_timesteps:
             evaluate(offset + int(model.num_timesteps))
         self.timers = self.current_timers(model, sim0, stage_timers)
-        save_normalizer(vec, sdir)
-        run.save_model(stage.name, model)
+        with _finish_write(self.say):
+            save_normalizer(vec, sdir)
+            run.save_model(stage.name, model)
         n_steps = int(model.num_timesteps)
         stage_evals = [r["return_mean"] for r in self.evals if r["stage"] == stage.name]
         learn_s = model.rollout_time_s + model.update_time_s  # this session's sampling + updates, no evaluations

@@ -24,6 +24,12 @@ runs in ``step_wait`` before the results are read. SAC's updates use it (``overl
 
 Env ``i`` steps the same states whichever worker holds it, so ``n_workers`` changes speed only, never
 the transitions (tests/training/test_workers.py steps it beside SB3's ``DummyVecEnv`` and compares).
+
+A worker that fails is named, never waited on for ever: while the main process waits for an answer it checks
+each second that the worker lives (``SIGKILL``, a crash), is not stopped (``SIGSTOP``: state ``T`` in
+``/proc``, for ``stopped_s``) and has not been silent for ``timeout_s``; an exception inside a worker (an env
+that raises) comes back as its message. Each raises :class:`WorkerFailed`, and ``close`` then ends the
+workers that cannot answer. A worker whose main process is gone exits quietly.
 """
 
 from __future__ import annotations
@@ -36,6 +42,23 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper, VecEnv, VecEnvIndices
+
+from mshuman.errors import MshumanError
+
+SPIN_S = 0.002  # s a worker polls its pipe before it blocks (module docstring)
+TIMEOUT_S = 600.0  # s a live, running worker may stay silent (building its envs included) before it is reported
+STOPPED_S = 10.0  # s a worker may stay stopped (SIGSTOP) before it is reported
+
+
+class WorkerFailed(MshumanError):
+    """A worker process died, was stopped, stopped answering or raised; the message names it."""
+
+
+class _Failure:
+    """What a worker sends back instead of an answer when its command raised."""
+
+    def __init__(self, message: str):
+        self.message = message
 
 
 def split_envs(n_envs: int, n_workers: int) -> list[range]:
@@ -57,9 +80,6 @@ def _step(env: gym.Env, action) -> tuple:
     return obs, reward, done, info, reset_info
 
 
-SPIN_S = 0.002  # s a worker polls its pipe before it blocks (module docstring)
-
-
 def _wait(remote, spin_s: float) -> None:
     """Return once ``remote`` has a message: poll it for ``spin_s``, then block."""
     end = time.perf_counter() + spin_s
@@ -78,8 +98,9 @@ def _worker(remote, parent_remote, env_fns: CloudpickleWrapper, spin_s: float = 
     for s in (signal.SIGINT, signal.SIGTERM):  # the main process's: it stops at a checkpoint, then closes the workers
         signal.signal(s, signal.SIG_IGN)
     parent_remote.close()
-    envs = [fn() for fn in env_fns.var]
+    envs = []
     try:
+        envs = [fn() for fn in env_fns.var]
         while True:
             _wait(remote, spin_s)
             cmd, data = remote.recv()
@@ -111,8 +132,13 @@ def _worker(remote, parent_remote, env_fns: CloudpickleWrapper, spin_s: float = 
                 break
             else:
                 raise NotImplementedError(f"worker command {cmd!r}")
-    except EOFError:  # the main process is gone
+    except (EOFError, BrokenPipeError, ConnectionResetError):  # the main process is gone
         pass
+    except Exception as exc:  # an env raised: the message goes back, the main process stops the run
+        try:
+            remote.send(_Failure(f"{type(exc).__name__}: {exc}"))
+        except (OSError, EOFError):
+            pass
     finally:
         for env in envs:
             env.close()
@@ -124,7 +150,8 @@ class WorkerVecEnv(VecEnv):
     CUDA in the parent are safe)."""
 
     def __init__(self, env_fns: Sequence[Callable[[], gym.Env]], n_workers: int, spin_s: float = SPIN_S,
-                 start_method: str = "spawn"):
+                 start_method: str = "spawn", timeout_s: float = TIMEOUT_S, stopped_s: float = STOPPED_S):
+        self.timeout_s, self.stopped_s = float(timeout_s), float(stopped_s)
         n_envs = len(env_fns)
         self.groups = split_envs(n_envs, n_workers)
         self._where = [(w, i - g.start) for w, g in enumerate(self.groups) for i in g]  # global -> (worker, local)
@@ -141,8 +168,9 @@ class WorkerVecEnv(VecEnv):
         self.waiting = False
         self.closed = False
         self.while_stepping: Callable[[], None] | None = None  # run in step_wait before the results are read
-        self.remotes[0].send(("get_spaces", None))
-        observation_space, action_space = self.remotes[0].recv()
+        self.failed: set[int] = set()  # workers that cannot answer (close ends them)
+        self._send(0, ("get_spaces", None))
+        observation_space, action_space = self._recv(0)
         super().__init__(n_envs, observation_space, action_space)
 
     @property
@@ -150,38 +178,95 @@ class WorkerVecEnv(VecEnv):
         return len(self.groups)
 
     def step_async(self, actions: np.ndarray) -> None:
-        for remote, g in zip(self.remotes, self.groups):
-            remote.send(("step", actions[g.start:g.stop]))
+        for w, g in enumerate(self.groups):
+            self._send(w, ("step", actions[g.start:g.stop]))
         self.waiting = True
 
     def step_wait(self):
         if self.while_stepping is not None:  # the workers are stepping: the main process's work meanwhile
             self.while_stepping()
-        results = [remote.recv() for remote in self.remotes]
+        results = [self._recv(w) for w in range(self.n_workers)]
         self.waiting = False
         obs, rewards, dones, infos, reset_infos = zip(*results)
         self.reset_infos = [i for part in reset_infos for i in part]
         return np.concatenate(obs), np.concatenate(rewards), np.concatenate(dones), [i for part in infos for i in part]
 
     def reset(self):
-        for remote, g in zip(self.remotes, self.groups):
-            remote.send(("reset", [(self._seeds[i], self._options[i]) for i in g]))
-        results = [remote.recv() for remote in self.remotes]
+        for w, g in enumerate(self.groups):
+            self._send(w, ("reset", [(self._seeds[i], self._options[i]) for i in g]))
+        results = [self._recv(w) for w in range(self.n_workers)]
         self.reset_infos = [i for _, part in results for i in part]
         self._reset_seeds()
         self._reset_options()
         return np.concatenate([obs for obs, _ in results])
 
+    # ---- answers, and workers that cannot give them ------------------------------------------------------
+    def _recv(self, w: int):
+        """Worker ``w``'s answer; :class:`WorkerFailed` if it died, is stopped, is silent or raised."""
+        remote, process = self.remotes[w], self.processes[w]
+        start, stopped_since = time.monotonic(), None
+        while True:
+            try:
+                if remote.poll(1.0):
+                    answer = remote.recv()
+                    break
+            except (EOFError, OSError):
+                answer = None
+                process.join(1.0)
+                break
+            now = time.monotonic()
+            if not process.is_alive():
+                continue  # its last answer may still be in the pipe: the next poll reads it or fails
+            if _stopped(process.pid):
+                stopped_since = stopped_since or now
+                if now - stopped_since >= self.stopped_s:
+                    self.failed.add(w)
+                    raise WorkerFailed(f"worker process {w} (pid {process.pid}) is stopped (SIGSTOP?) and has not "
+                                       f"answered for {now - start:.0f} s")
+            elif now - start >= self.timeout_s:
+                self.failed.add(w)
+                raise WorkerFailed(f"worker process {w} (pid {process.pid}) has not answered for {now - start:.0f} s")
+            else:
+                stopped_since = None
+        if isinstance(answer, _Failure):
+            self.failed.add(w)
+            raise WorkerFailed(f"worker process {w} (pid {process.pid}) failed: {answer.message}")
+        if answer is None and not process.is_alive():
+            raise self._dead(w)
+        return answer
+
+    def _send(self, w: int, message) -> None:
+        try:
+            self.remotes[w].send(message)
+        except OSError:  # the pipe is broken: the worker is gone
+            self.processes[w].join(1.0)
+            raise self._dead(w) from None
+
+    def _dead(self, w: int) -> WorkerFailed:
+        self.failed.add(w)
+        process = self.processes[w]
+        code = process.exitcode
+        how = (f"was killed by signal {-code} ({_signal_name(-code)})" if code is not None and code < 0
+               else f"exited with code {code}" if code is not None else "closed its pipe")
+        return WorkerFailed(f"worker process {w} (pid {process.pid}) {how}")
+
     def close(self) -> None:
         if self.closed:
             return
-        if self.waiting:
-            for remote in self.remotes:
-                remote.recv()
-        for remote in self.remotes:
-            remote.send(("close", None))
-        for process in self.processes:
-            process.join()
+        for w, (remote, process) in enumerate(zip(self.remotes, self.processes)):
+            if w in self.failed or not process.is_alive():
+                continue
+            try:
+                if self.waiting:
+                    self._recv(w)
+                remote.send(("close", None))
+            except (WorkerFailed, OSError):
+                self.failed.add(w)
+        for w, process in enumerate(self.processes):
+            process.join(None if w not in self.failed else 0.1)
+            if process.is_alive():  # stopped or stuck: it cannot close itself
+                process.kill()
+                process.join()
         for remote in self.remotes:
             remote.close()
         self.closed = True
@@ -198,8 +283,8 @@ class WorkerVecEnv(VecEnv):
     def _ask(self, cmd: str, make_data: Callable[[list[int]], Any], indices: VecEnvIndices) -> list[Any]:
         targets = self._by_worker(indices)
         for w, local in targets:
-            self.remotes[w].send((cmd, make_data(local)))
-        return [self.remotes[w].recv() for w, _ in targets]
+            self._send(w, (cmd, make_data(local)))
+        return [self._recv(w) for w, _ in targets]
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         return [v for part in self._ask("get_attr", lambda local: (attr_name, local), indices) for v in part]
@@ -218,4 +303,22 @@ class WorkerVecEnv(VecEnv):
         return [None] * self.num_envs  # training envs do not render
 
 
-__all__ = ["WorkerVecEnv", "split_envs"]
+def _stopped(pid: int) -> bool:
+    """Whether process ``pid`` is stopped (state T or t in ``/proc/PID/stat``; False where there is no /proc)."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            return f.read().rsplit(b")", 1)[1].split()[0] in (b"T", b"t")
+    except (OSError, IndexError):
+        return False
+
+
+def _signal_name(number: int) -> str:
+    import signal
+
+    try:
+        return signal.Signals(number).name
+    except ValueError:
+        return "unknown"
+
+
+__all__ = ["WorkerFailed", "WorkerVecEnv", "split_envs"]
