@@ -88,3 +88,130 @@ def test_a_checkpoint_that_does_not_read_back_is_refused(tmp_path):
     (d / "model.zip").write_bytes(bytes(data))
     with pytest.raises(MshumanError, match="previous checkpoint is kept"):
         verify_checkpoint(d)
+
+
+def _fake_checkpoint(root, step):
+    import zipfile
+
+    d = root / f"step_{step:012d}"
+    d.mkdir(parents=True)
+    with zipfile.ZipFile(d / "model.zip", "w") as z:
+        z.writestr("policy.pth", b"weights")
+    write_json_atomic(d / "state.json", {"step": step})
+    return d
+
+
+def test_a_missing_or_stale_pointer_falls_back_to_the_newest_intact_checkpoint(tmp_path, capsys):
+    run = RunDirectory.create(tmp_path / "run")
+    root = run.checkpoint_root("collect")
+    older, newer = _fake_checkpoint(root, 64), _fake_checkpoint(root, 128)
+    _fake_checkpoint(root, 192).joinpath("state.json").unlink()  # a write cut short: no state
+    assert run.latest_checkpoint("collect") == newer  # no pointer at all
+    assert "latest.json is missing: using the newest intact checkpoint of the collect stage, step_000000000128" \
+        in capsys.readouterr().err
+    write_json_atomic(root / "latest.json", {"dir": "step_000000000256", "step": 256})  # names a checkpoint gone
+    assert run.latest_checkpoint("collect") == newer
+    assert "names step_000000000256, which is incomplete" in (run.path / "train.log").read_text()
+    write_json_atomic(root / "latest.json", {"dir": older.name, "step": 64})  # an intact one named: used as is
+    assert run.latest_checkpoint("collect") == older
+    for d in (older, newer):
+        (d / "model.zip").unlink()
+    write_json_atomic(root / "latest.json", {"dir": newer.name, "step": 128})
+    with pytest.raises(MshumanError, match="lacks its model.zip or state.json, and no other checkpoint"):
+        run.latest_checkpoint("collect")
+    run.unlock()
+
+
+# ---- run files damaged in a real (tiny) run: one line naming the file and field, never a traceback ------
+STOP_AT = 56  # env steps into the e2e stage (tests/training/test_time_limit.py)
+
+
+@pytest.fixture(scope="module")
+def stopped_run(tmp_path_factory):
+    """An e2e run stopped mid-stage at a checkpoint (a replay store, a checkpoint state, progress.json)."""
+    from training_helpers import tiny_config
+
+    from mshuman.training import train
+    from mshuman.training.sac import StopCallback
+
+    run = tmp_path_factory.mktemp("damaged") / "run"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(StopCallback, "expired", lambda self: self.model.num_timesteps >= STOP_AT)
+        train(tiny_config("walk", "e2e"), run, progress=False, time_limit_s=3600.0)
+    return run
+
+
+def _copy(run, tmp_path):
+    import shutil
+
+    out = tmp_path / "copy"
+    shutil.copytree(run, out, ignore=shutil.ignore_patterns("run.lock"))
+    return out
+
+
+def _edit(path, **fields):
+    import json
+
+    obj = json.loads(path.read_text())
+    obj.update(fields)
+    path.write_text(json.dumps(obj))
+
+
+@pytest.mark.parametrize("file, fields, message", [
+    ("progress.json", {"sessions": "two"}, r"progress.json: field 'sessions' = 'two' is not a whole number >= 0"),
+    ("progress.json", {"wall_time_s": -5}, r"field 'wall_time_s' = -5 is not a finite number >= 0"),
+    ("progress.json", {"timers": {"physics": "x"}}, r"field 'timers' .* is not a table of finite seconds"),
+    ("train/checkpoints/step_000000000056/state.json", {"step": 5.5}, r"state.json: field 'step' = 5.5"),
+    ("train/checkpoints/step_000000000056/state.json", {"evals": None}, r"state.json: field 'evals' = None"),
+])
+def test_resume_refuses_a_field_of_the_wrong_type_by_name(stopped_run, tmp_path, file, fields, message, capsys):
+    from mshuman.cli import main
+
+    run = _copy(stopped_run, tmp_path)
+    _edit(run / file, **fields)
+    assert main(["train", "--resume", str(run), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert __import__("re").search(message, err), err
+
+
+def test_a_missing_progress_file_never_retrains_what_the_run_holds(stopped_run, tmp_path):
+    from mshuman.training import resume
+
+    run = _copy(stopped_run, tmp_path)
+    (run / "progress.json").unlink()
+    with pytest.raises(MshumanError, match=r"progress.json is missing, but the run holds the trained train stage"):
+        resume(run, progress=False)
+
+
+def test_nan_in_the_replay_store_is_refused_before_training(stopped_run, tmp_path):
+    from mshuman.training import resume
+
+    run = _copy(stopped_run, tmp_path)
+    chunk = sorted((run / "train" / "checkpoints" / "replay").glob("chunk_*.npz"))[-1]
+    arrays = dict(np.load(chunk))
+    arrays["rewards"] = np.full_like(arrays["rewards"], np.nan)
+    np.savez(chunk, **arrays)
+    with pytest.raises(MshumanError, match=r"replay-buffer file .*chunk_.*rewards hold NaN or inf values"):
+        resume(run, progress=False)
+
+
+def test_nan_in_a_latent_is_refused_by_name(tmp_path):
+    path = _latent(tmp_path)
+    arrays = dict(np.load(path / "pca_ica.npz"))
+    arrays["dec_w"][0, 0] = np.nan
+    np.savez(path / "pca_ica.npz", **arrays)
+    with pytest.raises(MshumanError, match=r"pca_ica.npz: dec_w holds NaN or inf values"):
+        LatentModel.load(path)
+
+
+@pytest.mark.parametrize("fields, message", [({"task": "fly"}, "unknown task 'fly'"),
+                                             ({"seed": None}, "seed = None: give a whole number")])
+def test_eval_refuses_a_damaged_config_by_name(stopped_run, tmp_path, fields, message, capsys):
+    from mshuman.cli import main
+
+    run = _copy(stopped_run, tmp_path)
+    _edit(run / "config.json", **fields)
+    assert main(["eval", str(run), "--episodes", "1", "--seed", "7", "--seconds", "0.1", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "config.json: " in err and message in err

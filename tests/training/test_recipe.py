@@ -34,6 +34,18 @@ def test_without_k_the_sb3_fields_are_used_and_bad_k_is_named():
             apply_overrides(TrainConfig(), {key: value}).validate()
 
 
+@pytest.mark.parametrize("value, ok", [("auto", True), ("auto_0.1", True), (0.05, True), ("auto_x", False),
+                                       ("auto_0", False), ("auto_-1", False), (0, False), ("manual", False),
+                                       (float("nan"), False), (True, False)])
+def test_entropy_coefficient_forms_are_checked_before_a_run(value, ok):
+    cfg = apply_overrides(TrainConfig(), {"sac.ent_coef": value})
+    if ok:
+        cfg.validate()
+    else:
+        with pytest.raises(MshumanError, match=r"sac.ent_coef (must be auto, auto_X|= .*: give a finite number)"):
+            cfg.validate()
+
+
 def test_linear_learning_rate_falls_to_zero_over_the_stage():
     cfg = apply_overrides(TrainConfig(), {"sac.learning_rate": 1e-3, "sac.lr_schedule": "linear"})
     lr = learning_rate(cfg.sac)

@@ -22,6 +22,7 @@ the PCA's ``pca_explained_variance_ratio`` on the training frames for ``pca-ica`
 from __future__ import annotations
 
 import itertools
+import pickle
 import time
 import warnings
 from pathlib import Path
@@ -179,6 +180,9 @@ class PcaIcaLatent(LatentModel):
     def _load(cls, path: Path, meta: dict) -> PcaIcaLatent:
         arrays = read_npz(path / "pca_ica.npz", ("enc_w", "enc_b", "dec_w", "dec_b"), hint=REFIT_HINT)
         core = {k: arrays.pop(k) for k in ("enc_w", "enc_b", "dec_w", "dec_b")}
+        for k, a in core.items():
+            if not np.all(np.isfinite(a)):
+                raise MshumanError(f"{path / 'pca_ica.npz'}: {k} holds NaN or inf values; {REFIT_HINT}")
         return cls(**core, pieces=arrays, metrics=meta.get("metrics"), fit_info=meta.get("fit_info"))
 
 
@@ -288,7 +292,18 @@ class AutoencoderLatent(LatentModel):
     def _load(cls, path: Path, meta: dict) -> AutoencoderLatent:
         import torch
 
-        blob = torch.load(path / "autoencoder.pt", map_location="cpu", weights_only=False)
+        file = path / "autoencoder.pt"
+        try:
+            blob = torch.load(file, map_location="cpu", weights_only=False)
+            tensors = {"mean": torch.as_tensor(blob["mean"]), "std": torch.as_tensor(blob["std"]),
+                       **blob["state_dict"]}
+        except FileNotFoundError:
+            raise MshumanError(f"{file}: no such file; {REFIT_HINT}") from None
+        except (OSError, RuntimeError, KeyError, TypeError, EOFError, pickle.UnpicklingError) as exc:
+            raise MshumanError(f"{file}: cannot be read ({exc}); {REFIT_HINT}") from None
+        bad = [k for k, t in tensors.items() if not bool(torch.isfinite(t).all())]
+        if bad:
+            raise MshumanError(f"{file}: {', '.join(bad)} hold NaN or inf values; {REFIT_HINT}")
         return cls(meta["n_muscles"], meta["dim"], tuple(meta["hidden"]), blob["mean"], blob["std"],
                    state_dict=blob["state_dict"], metrics=meta.get("metrics"), fit_info=meta.get("fit_info"))
 

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -225,7 +226,12 @@ class TrainConfig:
         from mshuman.io import read_json
 
         path = Path(path)
-        return cls.from_dict(read_json(path, dict, hint="restore config.json from a copy of the run"), source=str(path))
+        hint = "restore config.json from a copy of the run"
+        config = cls.from_dict(read_json(path, dict, hint=hint), source=str(path))
+        try:  # a damaged or hand-edited file: every field's type and range, the names it refers to
+            return config.validate()
+        except MshumanError as exc:
+            raise MshumanError(f"{path}: {exc}; {hint}") from None
 
     def validate(self) -> TrainConfig:
         """Raise :class:`MshumanError` for values no run can use (types and ranges first: :data:`BOUNDS`)."""
@@ -239,6 +245,9 @@ class TrainConfig:
             raise MshumanError(f"env_kwargs must be a table of task settings, got {self.env_kwargs!r}")
         if self.env_id is None:
             TASKS[self.task].check_settings(self.env_kwargs)
+        if not valid_ent_coef(self.sac.ent_coef):
+            raise MshumanError(f"sac.ent_coef must be auto, auto_X (learnt from X > 0, e.g. auto_0.1) or a fixed "
+                               f"number > 0, got {self.sac.ent_coef!r}")
         from mshuman.training.algorithms import algorithm
 
         algorithm(self.algo)
@@ -341,6 +350,22 @@ def _from_dict(cls, d: dict, source: str):
         default = fields[k].default_factory() if fields[k].default_factory is not dataclasses.MISSING else None
         values[k] = _from_dict(type(default), v, f"{source}.{k}") if dataclasses.is_dataclass(default) else v
     return cls(**values)
+
+
+def valid_ent_coef(value) -> bool:
+    """SB3's entropy coefficient forms: "auto", "auto_X" with X > 0, or a number > 0."""
+    if isinstance(value, bool):
+        return False
+    if isinstance(value, str):
+        if value == "auto":
+            return True
+        if not value.startswith("auto_"):
+            return False
+        try:
+            value = float(value[5:])
+        except ValueError:
+            return False
+    return isinstance(value, (int, float)) and math.isfinite(value) and value > 0
 
 
 # ---- presets -----------------------------------------------------------------------------------------

@@ -99,7 +99,10 @@ class ReplayStore:
                     pos = data["positions"]
                     for name in FIELDS:
                         if name in data.files and getattr(buffer, name, None) is not None:
-                            _put(getattr(buffer, name), pos, data[name])
+                            values = data[name]
+                            if values.dtype.kind == "f" and not np.all(np.isfinite(values)):
+                                raise ValueError(f"its {name} hold NaN or inf values")
+                            _put(getattr(buffer, name), pos, values)
             except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
                 raise MshumanError(f"cannot read the replay-buffer file {path}: {exc}; the checkpoint is damaged — "
                                    "retrain the stage") from exc

@@ -31,6 +31,7 @@ import csv
 import io
 import os
 import shutil
+import sys
 from pathlib import Path
 
 from mshuman.errors import MshumanError
@@ -49,6 +50,7 @@ class RunDirectory:
     def __init__(self, path: str | Path):
         self.path = Path(path)
         self._lock = None  # the open lock file of a writer (create/open with lock=True)
+        self._fallbacks_said: set[tuple[str, str, str]] = set()  # checkpoint fallbacks already reported
 
     # ---- opening --------------------------------------------------------------------------------------
     @classmethod
@@ -140,10 +142,12 @@ class RunDirectory:
         return self.path / "activations.npz"
 
     def read_json(self, name: str, default=None):
+        """The run's file ``name`` (None's ``default`` when absent), checked field by field where
+        :data:`SCHEMAS` knows it."""
         p = self.path / name
         if not p.is_file():
             return default
-        return read_json(p)
+        return read_run_file(p)
 
     def write_json(self, name: str, obj) -> Path:
         return write_json_atomic(self.path / name, obj)
@@ -170,15 +174,37 @@ class RunDirectory:
         return self.stage_dir(stage) / "checkpoints"
 
     def latest_checkpoint(self, stage: str) -> Path | None:
-        """Directory of the stage's current checkpoint, or None."""
-        pointer = self.checkpoint_root(stage) / "latest.json"
-        if not pointer.is_file():
+        """Directory of the stage's current checkpoint (the one ``latest.json`` names), or None if it has none.
+
+        A pointer that is missing, or names a checkpoint whose model or state is gone, falls back to the newest
+        intact ``step_*`` checkpoint and says so (once, in train.log and on stderr); a pointer naming a
+        checkpoint when none is intact is an error, not a fresh start. A damaged pointer is an error."""
+        root = self.checkpoint_root(stage)
+        pointer = root / "latest.json"
+        named = None
+        if pointer.is_file():
+            entry = read_json(pointer, dict)
+            if not isinstance(entry.get("dir"), str):
+                raise MshumanError(f"{pointer}: names no checkpoint directory; {DAMAGED_HINT}")
+            named = root / entry["dir"]
+            if _intact(named):
+                return named
+        found = [d for d in sorted(root.glob("step_*"), reverse=True) if _intact(d)] if root.is_dir() else []
+        found = [d for d in found if _reads_back(d)][:1]
+        if not found:
+            if named is not None:
+                raise MshumanError(f"{pointer} names {named.name}, which lacks its model.zip or state.json, and no "
+                                   f"other checkpoint of the {stage} stage is intact; {DAMAGED_HINT}")
             return None
-        entry = read_json(pointer, dict)
-        if not isinstance(entry.get("dir"), str):
-            raise MshumanError(f"{pointer}: names no checkpoint directory; {DAMAGED_HINT}")
-        d = self.checkpoint_root(stage) / entry["dir"]
-        return d if (d / "model.zip").is_file() and (d / "state.json").is_file() else None
+        chosen = found[0]
+        said = (stage, chosen.name, named.name if named is not None else "")
+        if said not in self._fallbacks_said:
+            self._fallbacks_said.add(said)
+            why = "is missing" if named is None else f"names {named.name}, which is incomplete"
+            note = (f"{pointer} {why}: using the newest intact checkpoint of the {stage} stage, {chosen.name}")
+            self.log(note)
+            print(f"mshuman: {note}", file=sys.stderr)
+        return chosen
 
     def replay_store(self, stage: str) -> ReplayStore:
         """The stage's incremental replay-buffer files (``checkpoints/replay/``, :mod:`mshuman.training.replay`)."""
@@ -228,6 +254,7 @@ class RunDirectory:
         return d / "model.zip"
 
     def drop_checkpoints(self, stage: str) -> None:
+        """Remove the stage's checkpoints and replay files (the stage has finished; its model is saved)."""
         shutil.rmtree(self.checkpoint_root(stage), ignore_errors=True)
 
     def policy_file(self, stage: str | None = None, best: bool = False) -> tuple[str, Path]:
@@ -375,3 +402,67 @@ def verify_checkpoint(d: Path) -> None:
         raise MshumanError(f"checkpoint {d}: model.zip member {bad} fails its CRC; the previous checkpoint is kept "
                            "— check the disk")
     read_json(d / "state.json", dict)
+
+
+# ---- the run's bookkeeping files, field by field --------------------------------------------------------
+# A kind per field: "count" (a whole number >= 0), "seconds" (a finite number >= 0), "int", "number" (finite),
+# "bool", "str", "list", "dict", "timers" (a table of seconds); a trailing "?" allows null. Required fields are
+# those the runner reads unconditionally; the others are checked when present.
+SCHEMAS: dict[str, tuple[dict[str, str], dict[str, str]]] = {  # file name -> (required, optional)
+    "progress.json": ({"done": "list", "sessions": "count", "wall_time_s": "seconds", "timers": "timers",
+                       "episodes": "count", "stages": "dict", "resumes": "list", "eval_env_steps": "count"},
+                      {"baselines": "dict"}),
+    "state.json": ({"step": "count", "evals": "list", "wall_time_s": "seconds", "timers": "timers",
+                    "episodes_before": "count"}, {"replay_seq": "int?", "session": "count"}),
+    "metrics.json": ({}, {"complete": "bool", "stopped": "str?", "env_steps": "count", "wall_time_s": "seconds",
+                          "max_eval_return": "number?", "final_eval_return": "number?", "sessions": "count"}),
+}
+
+
+def _kind_ok(value, kind: str) -> bool:
+    import math
+
+    if kind.endswith("?"):
+        if value is None:
+            return True
+        kind = kind[:-1]
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if kind in ("count", "int"):
+        return isinstance(value, int) and not isinstance(value, bool) and (kind == "int" or value >= 0)
+    if kind in ("seconds", "number"):
+        return number and math.isfinite(value) and (kind == "number" or value >= 0)
+    if kind == "timers":
+        return isinstance(value, dict) and all(_kind_ok(v, "seconds") for v in value.values())
+    return isinstance(value, {"bool": bool, "str": str, "list": list, "dict": dict}[kind])
+
+
+def read_run_file(path: Path) -> dict:
+    """A run's JSON file, each field :data:`SCHEMAS` lists of the right type and range; else one
+    :class:`MshumanError` naming the file and the field."""
+    obj = read_json(path, dict)
+    required, optional = SCHEMAS.get(Path(path).name, ({}, {}))
+    for key, kind in {**required, **optional}.items():
+        if key not in obj:
+            if key in required:
+                raise MshumanError(f"{path}: field {key!r} is missing; {DAMAGED_HINT}")
+            continue
+        if not _kind_ok(obj[key], kind):
+            what = {"count": "a whole number >= 0", "seconds": "a finite number >= 0", "int": "a whole number",
+                    "number": "a finite number", "timers": "a table of finite seconds"}.get(kind.rstrip("?"),
+                                                                                           f"a {kind.rstrip('?')}")
+            raise MshumanError(f"{path}: field {key!r} = {obj[key]!r} is not {what}"
+                               f"{' (or null)' if kind.endswith('?') else ''}; {DAMAGED_HINT}")
+    return obj
+
+
+def _intact(checkpoint: Path) -> bool:
+    """Whether a checkpoint directory holds its model and its state (written last)."""
+    return (checkpoint / "model.zip").is_file() and (checkpoint / "state.json").is_file()
+
+
+def _reads_back(checkpoint: Path) -> bool:
+    try:
+        verify_checkpoint(checkpoint)
+    except MshumanError:
+        return False
+    return True

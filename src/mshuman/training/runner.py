@@ -45,7 +45,7 @@ from mshuman.training.envs import RunEnvs
 from mshuman.training.methods import METHODS, Stage, stage_budget
 from mshuman.training.policies import matmul_dtype_warning
 from mshuman.training.evaluation import evaluate_baselines, evaluate_episodes, evaluation_seed, record_activations
-from mshuman.training.rundir import RunDirectory
+from mshuman.training.rundir import RunDirectory, read_run_file
 from mshuman.training.workers import WorkerFailed
 from mshuman.training.sac import (
     NORMALIZER_FILE,
@@ -285,10 +285,16 @@ class _Trainer:
         self.stop_request: str | None = None
         self.method = METHODS[config.method]
         self.algo = algorithm(config.algo)
-        state = run.read_json("progress.json") or {
-            "done": [], "sessions": 0, "wall_time_s": 0.0, "timers": dict.fromkeys(TIMER_KEYS, 0.0),
-            "episodes": 0, "stages": {}, "resumes": [], "eval_env_steps": 0,
-        }
+        state = run.read_json("progress.json")
+        if state is None:
+            made = [st.name for st in self.method.stages if (run.stage_dir(st.name) / "model.zip").is_file()
+                    or run.checkpoint_root(st.name).is_dir() or run.best_dir(st.name).is_dir()]
+            if made:  # never train again what the run holds because its bookkeeping is gone
+                raise MshumanError(f"{run.path / 'progress.json'} is missing, but the run holds the trained "
+                                   f"{' and '.join(made)} stage{'s' if len(made) > 1 else ''}; restore progress.json "
+                                   "from a copy of the run, or train anew into another --out")
+            state = {"done": [], "sessions": 0, "wall_time_s": 0.0, "timers": dict.fromkeys(TIMER_KEYS, 0.0),
+                     "episodes": 0, "stages": {}, "resumes": [], "eval_env_steps": 0}
         state["sessions"] += 1
         self.state = state
         self.session = state["sessions"]
@@ -333,7 +339,7 @@ class _Trainer:
         for stage in self.method.stages:
             if stage.name not in self.state["stages"]:
                 ckpt = self.run_dir.latest_checkpoint(stage.name)
-                done += int(read_json(ckpt / "state.json", dict).get("step", 0)) if ckpt is not None else 0
+                done += int(read_run_file(ckpt / "state.json").get("step", 0)) if ckpt is not None else 0
         return done
 
     def restart_bar(self, step: int) -> None:
@@ -350,6 +356,10 @@ class _Trainer:
 
         cfg = self.config
         steps = plan(cfg)
+        for stage in self.method.stages:  # a kill between a stage's end and its checkpoints' removal
+            if f"stage:{stage.name}" in self.state["done"] and self.run_dir.checkpoint_root(stage.name).exists():
+                self.run_dir.drop_checkpoints(stage.name)
+                self.say(f"{stage.name}: the finished stage's leftover checkpoints removed (its model is saved)")
         previous = self.run_dir.read_json("metrics.json") or {}
         if all(key in self.state["done"] for key, _, _ in steps) and previous.get("complete"):
             self.say(f"{self.run_dir.path}: run already complete")
@@ -443,7 +453,7 @@ class _Trainer:
             ckpt = self.run_dir.latest_checkpoint(stage.name)
             if ckpt is None:
                 return f"the {stage.name} stage has no checkpoint yet (a resume starts it again)"
-            step = read_json(ckpt / "state.json", dict).get("step", "?")
+            step = read_run_file(ckpt / "state.json").get("step", "?")
             return f"its last checkpoint is the {stage.name} stage's at step {step}"
         return "every stage had finished"
 
@@ -492,7 +502,7 @@ class _Trainer:
         vec = wrap_normalizer(vec, cfg, ckpt if init is None else init.parent)
         normalize = vec.normalize_obs if cfg.normalize_obs else (lambda o: o)
         if ckpt is not None:
-            cstate = read_json(ckpt / "state.json", dict)
+            cstate = read_run_file(ckpt / "state.json")
             model = self.algo.load(ckpt / "model.zip", env=vec, device=cfg.device, force_reset=False)
             replay_seq = cstate.get("replay_seq")
             if not self.algo.off_policy:
@@ -600,7 +610,7 @@ class _Trainer:
                 model.learn(remaining, callback=callbacks, reset_num_timesteps=ckpt is None,
                             log_interval=4 * cfg.n_envs)
         if limit.stopped:
-            self.timers = dict(read_json(run.latest_checkpoint(stage.name) / "state.json", dict)["timers"])
+            self.timers = dict(read_run_file(run.latest_checkpoint(stage.name) / "state.json")["timers"])
             raise _Stopped(limit.reason)
         self.stop_request = limit.requested
         if not self.evals or self.evals[-1]["env_steps"] != offset + model.num_timesteps:
