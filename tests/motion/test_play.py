@@ -70,3 +70,31 @@ def test_ik_command(ms_human, walking_gait_file, tmp_path, capsys):
     ref = load_reference(out, ms_human)
     col = ms_human.model.jnt_qposadr[ms_human.model.joint("knee_angle_r").id]
     assert np.allclose(ref.coords["knee_angle_r"], truth[:, col], atol=np.radians(1))
+
+
+@pytest.mark.slow  # video
+def test_simulate_video_has_the_asked_size_rate_and_no_muscles_unless_asked(tmp_path, offscreen, capsys):
+    import imageio.v2 as imageio
+    import mujoco
+
+    from mshuman.models.rendering import Recorder
+
+    out = tmp_path / "sim.mp4"
+    assert main(["simulate", "--model", "myofullbody", "--seconds", "0.5", "--video", str(out), "--size", "160x96",
+                 "--fps", "10", "--json"]) == 0
+    with imageio.get_reader(out) as reader:
+        frames = [f for f in reader]
+    assert frames[0].shape[:2] == (96, 160) and 4 <= len(frames) <= 6  # 0.5 s at 10 frames/s
+    model = load_model("myofullbody").model
+    tendon = mujoco.mjtVisFlag.mjVIS_TENDON
+    assert not Recorder(model, 64, 64, muscles=False, fast=True).option.flags[tendon]
+    assert Recorder(model, 64, 64).option.flags[tendon]  # a picture (render) draws them
+    assert model.vis.quality.offsamples == 0  # fast: no multisampling
+
+
+@pytest.mark.parametrize("argv, message", [(["--size", "640"], "give WIDTHxHEIGHT"), (["--size", "8x8"], "16-4096"),
+                                           (["--fps", "0"], "between 1 and 240"), (["--fps", "x"], "between 1")])
+def test_video_options_are_checked_by_the_parser(argv, message, capsys):
+    with pytest.raises(SystemExit):
+        main(["play", "--model", "myofullbody", *argv])
+    assert message in capsys.readouterr().err

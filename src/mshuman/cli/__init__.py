@@ -35,6 +35,33 @@ def add_model_options(parser: argparse.ArgumentParser, variant: bool = True) -> 
         g.add_argument("--variant", default=None, choices=["exo", "prosthesis"], help="model variant")
 
 
+def video_size(text: str) -> tuple[int, int]:
+    """``--size WxH``: a video's width and height in pixels."""
+    w, sep, h = text.lower().partition("x")
+    if sep and w.isdigit() and h.isdigit() and 16 <= int(w) <= 4096 and 16 <= int(h) <= 4096:
+        return int(w), int(h)
+    raise argparse.ArgumentTypeError(f"{text!r}: give WIDTHxHEIGHT in pixels, each 16-4096, e.g. 640x480")
+
+
+def frame_rate(text: str) -> float:
+    try:
+        fps = float(text)
+    except ValueError:
+        fps = float("nan")
+    if not 1.0 <= fps <= 240.0:
+        raise argparse.ArgumentTypeError(f"{text!r}: give frames per second between 1 and 240, e.g. 30")
+    return fps
+
+
+def add_video_options(parser: argparse.ArgumentParser) -> None:
+    """--fps / --size / --muscles of the commands that write a video."""
+    parser.add_argument("--fps", type=frame_rate, default=30.0, help="video frames per second (default 30)")
+    parser.add_argument("--size", type=video_size, default=(640, 480), metavar="WxH",
+                        help="video size in pixels (default 640x480)")
+    parser.add_argument("--muscles", action="store_true", help="draw the muscle paths in the video (on a CPU "
+                        "renderer MS-Human-700's 700 paths make each frame several times slower)")
+
+
 def load_from_args(args, floor: bool = False, say: bool = True):
     """Load the model the options name, and tell the user which one it was (stderr)."""
     from mshuman.models import load_model

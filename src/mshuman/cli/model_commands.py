@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from mshuman.cli import add_model_options, load_from_args, print_json
+from mshuman.cli import add_model_options, add_video_options, load_from_args, print_json
 
 
 def register(sub) -> None:
@@ -18,6 +18,7 @@ def register(sub) -> None:
     p.add_argument("--seconds", type=float, default=2.0, help="simulated time, s (default 2)")
     p.add_argument("--controls", default="zero", help="zero | random | FILE (.npy/.csv, rows of excitations)")
     p.add_argument("--video", default=None, metavar="OUT.mp4")
+    add_video_options(p)
     p.add_argument("--no-floor", action="store_true", help="do not add a floor to models without one")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
@@ -70,7 +71,8 @@ def cmd_simulate(args) -> int:
     from mshuman.models.simulate import simulate
 
     loaded = load_from_args(args, floor=not args.no_floor)
-    result = simulate(loaded, seconds=args.seconds, controls=args.controls, video=args.video, seed=args.seed)
+    result = simulate(loaded, seconds=args.seconds, controls=args.controls, video=args.video, seed=args.seed,
+                      fps=args.fps, size=args.size, muscles=args.muscles, progress=not args.json)
     if args.json:
         print_json(result)
     else:

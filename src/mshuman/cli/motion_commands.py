@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from mshuman.cli import add_model_options, load_from_args, print_json
+from mshuman.cli import add_model_options, add_video_options, load_from_args, print_json
 
 
 def register(sub) -> None:
@@ -20,6 +20,7 @@ def register(sub) -> None:
     p.add_argument("--marker-set", default=None, metavar="SET.json", help="marker set for .trc/.c3d references")
     p.add_argument("--cycles", type=int, default=2, help="cycles to play (default 2)")
     p.add_argument("--video", default=None, metavar="OUT.mp4", help="write a video (side view)")
+    add_video_options(p)
     p.add_argument("--stance-height", type=float, default=0.01, metavar="M",
                    help="a foot this close to the floor (and the lower one) is in stance (default 0.01 m)")
     p.add_argument("--json", action="store_true", help="print JSON")
@@ -58,8 +59,9 @@ def cmd_play(args) -> int:
     else:
         reference = None
     ref = default_reference(loaded, reference)
-    report = play(loaded, ref, PlayOptions(cycles=args.cycles, stance_height=args.stance_height), video=args.video,
-                  progress=not args.json)
+    options = PlayOptions(cycles=args.cycles, stance_height=args.stance_height, video_fps=args.fps,
+                          width=args.size[0], height=args.size[1], muscles=args.muscles)
+    report = play(loaded, ref, options, video=args.video, progress=not args.json)
     out = report.as_dict()
     if args.json:
         print_json(out)

@@ -60,13 +60,23 @@ def rendering_problem() -> str | None:
     return None
 
 
+FAST_SLICES = 8  # capsule tessellation of fast (video) frames, as mshuman.analysis.config.VideoConfig.slices
+
+
 class Recorder:
     """Renders frames of one model; reuse it for a video."""
 
     def __init__(self, model: mujoco.MjModel, width: int = 640, height: int = 480, distance: float = 3.0,
-                 elevation: float = -10.0, side_angle: float = 0.0, track_body: str = "pelvis"):
+                 elevation: float = -10.0, side_angle: float = 0.0, track_body: str = "pelvis",
+                 muscles: bool = True, fast: bool = False):
+        """``muscles``: draw the muscle paths (MS-Human-700's 700 are most of a frame's geometry); ``fast``:
+        no multisampling and coarse capsules (on a software renderer several times faster, for videos)."""
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+        if fast:
+            model.vis.quality.offsamples = 0
+            model.vis.quality.numslices = min(model.vis.quality.numslices, FAST_SLICES)
+            model.vis.quality.numstacks = min(model.vis.quality.numstacks, FAST_SLICES // 2)
         self.renderer = make_renderer(model, height=height, width=width)
         self.model = model
         self.camera = mujoco.MjvCamera()
@@ -75,7 +85,7 @@ class Recorder:
         self.side_angle = side_angle
         self.track = max(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, track_body), 1)
         self.option = mujoco.MjvOption()
-        self.option.flags[mujoco.mjtVisFlag.mjVIS_TENDON] = True
+        self.option.flags[mujoco.mjtVisFlag.mjVIS_TENDON] = bool(muscles)
         self.option.flags[mujoco.mjtVisFlag.mjVIS_ACTUATOR] = False
 
     def frame(self, data: mujoco.MjData) -> np.ndarray:

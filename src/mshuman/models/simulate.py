@@ -47,11 +47,14 @@ def warnings_raised(data: mujoco.MjData) -> dict[str, int]:
 
 
 def simulate(loaded: LoadedModel, seconds: float = 2.0, controls: str = "zero", video: str | Path | None = None,
-             seed: int = 0, fps: float = 30.0) -> dict:
+             seed: int = 0, fps: float = 30.0, size: tuple[int, int] = (640, 480), muscles: bool = False,
+             progress: bool = False) -> dict:
     """Simulate ``seconds`` of physics; report speed and stability.
 
     Returns steps per second, the real-time factor (simulated / wall time) and ``stable`` (state finite and
-    no MuJoCo warning). Rendering time, when a video is written, is excluded from the speed figures.
+    no MuJoCo warning). Rendering time, when a video is written, is excluded from the speed figures. A video
+    has ``fps`` frames per second of ``size`` (width, height) pixels, muscle paths only with ``muscles``;
+    ``progress`` shows a bar with the time left.
     """
     if seconds <= 0:
         raise MshumanError(f"--seconds must be positive, got {seconds}")
@@ -65,10 +68,15 @@ def simulate(loaded: LoadedModel, seconds: float = 2.0, controls: str = "zero", 
     if video:
         from mshuman.models.rendering import Recorder
 
-        recorder, frames = Recorder(m), []
+        recorder, frames = Recorder(m, width=size[0], height=size[1], muscles=muscles, fast=True), []
     wall = 0.0
     diverged_at = None
-    for k in range(n_steps):
+    steps = range(n_steps)
+    if progress:
+        from tqdm import tqdm
+
+        steps = tqdm(steps, desc="simulating and rendering" if video else "simulating", unit="step", leave=False)
+    for k in steps:
         d.ctrl[:] = ctrl(k)
         t0 = time.perf_counter()
         mujoco.mj_step(m, d)

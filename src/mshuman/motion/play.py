@@ -30,7 +30,7 @@ from mshuman.motion.reference import ModelReference
 class PlayOptions:
     """cycles: reference cycles to play (clips play once); rate: samples per second for the measurements
     (Hz); stance_height: a foot whose lowest point is below this is in stance (m); video_fps: frames per
-    second of the video; width/height: video size (pixels)."""
+    second of the video; width/height: video size (pixels); muscles: draw the muscle paths in the video."""
 
     cycles: int = 2
     rate: float = 200.0
@@ -38,6 +38,7 @@ class PlayOptions:
     video_fps: float = 30.0
     width: int = 640
     height: int = 480
+    muscles: bool = False
 
 
 @dataclass
@@ -103,7 +104,7 @@ def play(loaded, reference: ModelReference, options: PlayOptions | None = None, 
     if video is not None:
         from mshuman.models.rendering import Recorder
 
-        recorder = Recorder(m, width=opt.width, height=opt.height, side_angle=90.0)
+        recorder = Recorder(m, width=opt.width, height=opt.height, side_angle=90.0, muscles=opt.muscles, fast=True)
     depth = np.zeros(n)
     low = {s: np.zeros(n) for s in feet}
     contact_local = {s: np.zeros((n, 3)) for s in feet}  # lowest point, in its geom's body frame
@@ -115,7 +116,8 @@ def play(loaded, reference: ModelReference, options: PlayOptions | None = None, 
     if progress:
         from tqdm import tqdm
 
-        iterator = tqdm(iterator, desc="playing", unit="sample")
+        iterator = tqdm(iterator, desc="playing and rendering" if video is not None else "playing", unit="sample",
+                        leave=False)
     for i in iterator:
         d.qpos[:], d.qvel[:] = qpos[i], qvel[i]
         mujoco.mj_forward(m, d)
