@@ -85,6 +85,19 @@ def excitation_from_action(a, mapping: str = "affine"):
     raise MshumanError(f"unknown excitation mapping {mapping!r}; choose one of {', '.join(EXCITATION_MAPPINGS)}")
 
 
+def action_from_excitation(u: np.ndarray, mapping: str = "affine") -> np.ndarray:
+    """The action in [-1, 1] whose excitation is ``u`` (the inverse of :func:`excitation_from_action` on its
+    range; excitations outside it give the nearest end, ``a = ±1``). NumPy only."""
+    u = np.asarray(u, dtype=np.float64)
+    if mapping == "affine":
+        return np.clip(2.0 * u - 1.0, -1.0, 1.0)
+    if mapping == "sigmoid":
+        lo, hi = excitation_from_action(np.array([-1.0, 1.0]), "sigmoid").ravel()
+        v = np.clip(u, lo, hi)
+        return np.clip(SIGMOID_CENTRE + np.log(v / (1.0 - v)) / SIGMOID_GAIN, -1.0, 1.0)
+    raise MshumanError(f"unknown excitation mapping {mapping!r}; choose one of {', '.join(EXCITATION_MAPPINGS)}")
+
+
 def unit_from_symmetric(a: np.ndarray) -> np.ndarray:
     """Map policy actions in [-1, 1] to [0, 1] (``(a + 1) / 2``), clipped: the ``affine`` mapping."""
     return excitation_from_action(a, "affine")
@@ -142,6 +155,12 @@ class ActionRepresentation(gym.ActionWrapper):
     def decode(self, actions: np.ndarray) -> np.ndarray:
         """Excitations ``(B, n_muscles)`` in [0, 1] for policy actions ``(B, dim)`` in [-1, 1] (NumPy, or a
         tensor decoded on its device)."""
+
+    def encode(self, excitations: np.ndarray) -> np.ndarray:
+        """Actions ``(B, dim)`` in [-1, 1] that :meth:`decode` maps to (nearly) ``excitations`` ``(B, n_muscles)``:
+        how another stage's recorded transitions are relabelled into this action space (NumPy)."""
+        raise MshumanError(f"the {self.kind} representation has no encoder: transitions cannot be relabelled into "
+                           "it (latent, sar and muscles have one)")
 
     def action(self, action: np.ndarray) -> np.ndarray:
         u = self.decode(np.asarray(action, dtype=np.float64).reshape(1, self.dim))[0]

@@ -372,6 +372,10 @@ class LatentActions(ActionRepresentation):
     def decode(self, actions: np.ndarray) -> np.ndarray:
         return self.latent.decode(actions)
 
+    def encode(self, excitations: np.ndarray) -> np.ndarray:
+        """The latent codes of ``excitations`` (the encoder), clipped to the action box."""
+        return np.clip(np.asarray(self.latent.encode(np.asarray(excitations, dtype=np.float64)), float), -1.0, 1.0)
+
     def params(self) -> dict:
         return {"latent_kind": self.latent.kind, "metrics": self.latent.metrics}
 

@@ -7,6 +7,7 @@ import numpy as np
 
 from mshuman.actions.base import (
     ActionRepresentation,
+    action_from_excitation,
     register_representation,
 )
 
@@ -23,3 +24,6 @@ class MuscleActions(ActionRepresentation):
 
     def decode(self, actions: np.ndarray) -> np.ndarray:
         return self.to_excitation(actions)
+
+    def encode(self, excitations: np.ndarray) -> np.ndarray:
+        return action_from_excitation(excitations, self.mapping)

@@ -20,6 +20,7 @@ import numpy as np
 
 from mshuman.actions.base import (
     ActionRepresentation,
+    action_from_excitation,
     as_batch,
     clip,
     register_representation,
@@ -58,6 +59,18 @@ class SarActions(ActionRepresentation):
         synergy = self.latent.decode(a[:, : self.latent_dim])
         direct = self.to_excitation(a[:, self.latent_dim:])
         return clip(self.phi * synergy + (1.0 - self.phi) * direct, 0.0, 1.0)
+
+    def encode(self, excitations: np.ndarray) -> np.ndarray:
+        """The latent part from the encoder; the per-muscle part makes up what the blended latent misses:
+        ``mapping(a_direct) = (u - phi D(z)) / (1 - phi)`` (all latent when phi = 1)."""
+        u = np.asarray(excitations, dtype=np.float64)
+        z = np.clip(np.asarray(self.latent.encode(u), float), -1.0, 1.0)
+        if self.phi >= 1.0:
+            direct = np.zeros_like(u)
+        else:
+            rest = (u - self.phi * np.asarray(self.latent.decode(z), float)) / (1.0 - self.phi)
+            direct = action_from_excitation(rest, self.mapping)
+        return np.concatenate([z, direct], axis=1)
 
     def params(self) -> dict:
         return {"phi": self.phi, "latent_dim": self.latent_dim, "latent_kind": self.latent.kind,

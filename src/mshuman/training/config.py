@@ -103,6 +103,18 @@ class RecordConfig:
 
 
 @dataclass
+class HandoverConfig:
+    """How a two-stage method's second stage starts from its first (mshuman.training.handover): ``fresh`` (a
+    new SAC, empty buffer: the paper's letter), ``relabel`` (its buffer starts with the recorded rollouts, their
+    excitations encoded into the new action space) or ``relabel-bc`` (also its actor cloned from them)."""
+
+    mode: str = "fresh"
+    bc_epochs: int = 20  # passes of behaviour cloning over the recorded frames (relabel-bc)
+    bc_batch_size: int = 256
+    bc_lr: float = 1e-3
+
+
+@dataclass
 class EvalConfig:
     """Periodic deterministic evaluation (the learning curves and Table I's maximum return)."""
 
@@ -145,6 +157,7 @@ class TrainConfig:
     sac: SacConfig = field(default_factory=SacConfig)
     latent: LatentConfig = field(default_factory=LatentConfig)
     record: RecordConfig = field(default_factory=RecordConfig)
+    handover: HandoverConfig = field(default_factory=HandoverConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     sar_phi: float = 0.66  # SAR's blend factor φ (mshuman.actions.sar)
     synergy_weights: dict[str, float] = field(default_factory=dict)  # muscle -> weight in its cluster (default 1)
@@ -258,6 +271,13 @@ class TrainConfig:
         if self.method in ("sar", "sar-ours") and self.latent.kind != "pca-ica":
             raise MshumanError(f"method {self.method} uses SAR's pca-ica latent; --latent {self.latent.kind} applies "
                                "to tsht only")
+        from mshuman.training.handover import HANDOVER_MODES
+
+        if self.handover.mode not in HANDOVER_MODES:
+            raise MshumanError(f"handover.mode must be one of {', '.join(HANDOVER_MODES)}, got {self.handover.mode!r}")
+        if self.handover.mode != "fresh" and self.vec_env == "warp":
+            raise MshumanError("handover.mode relabel and relabel-bc fill SB3's NumPy replay buffer; the warp "
+                               "backend's buffer lives on the device: use handover.mode=fresh with vec_env warp")
         if self.latent.fit_on not in ("activation", "excitation"):
             raise MshumanError(f"latent.fit_on must be activation or excitation, got {self.latent.fit_on!r}")
         for name in ("collect_steps", "train_steps"):
@@ -334,6 +354,7 @@ BOUNDS: dict[str, dict[str, tuple]] = {
                      "ae_max_epochs": AT_LEAST_ONE, "ae_patience": AT_LEAST_ONE,
                      "ae_val_fraction": (0.0, 1.0, False, True), "ae_max_seconds": POSITIVE},
     "RecordConfig": {"steps": AT_LEAST_ONE, "percentile": (0.0, 100.0, False, True)},
+    "HandoverConfig": {"bc_epochs": NON_NEGATIVE, "bc_batch_size": AT_LEAST_ONE, "bc_lr": POSITIVE},
     "EvalConfig": {"freq": AT_LEAST_ONE, "episodes": AT_LEAST_ONE},
 }
 

@@ -181,19 +181,29 @@ def evaluate_baselines(task: gym.Env, episodes: int, seed: int) -> dict[str, dic
 
 # ---- recording for the latent fit ------------------------------------------------------------------------
 def record_activations(env: gym.Env, policy_predict: Callable[[np.ndarray, bool], np.ndarray], steps: int,
-                       deterministic: bool, percentile: float, seed: int) -> dict:
+                       deterministic: bool, percentile: float, seed: int, transitions: bool = False) -> dict:
     """Roll out a policy for ``steps`` env steps and record the muscles' excitations and activations.
 
     Episodes are kept when their return is at least the ``percentile`` of all recorded episodes' returns
     (SAR's selection of "successful" episodes; 0 keeps all). Returns arrays: ``excitation``, ``activation``
     (frames × muscles, float32, all frames), ``episode`` (frame -> episode index), ``episode_returns``,
-    ``episode_lengths``, ``kept`` (per episode), ``threshold`` (the return threshold).
+    ``episode_lengths``, ``kept`` (per episode), ``threshold`` (the return threshold). With ``transitions``
+    also what a replay buffer needs (:mod:`mshuman.training.handover`): ``observation`` (frames × obs, the
+    observation the action was taken on, float32), ``reward``, ``terminated`` and ``truncated`` per frame, and
+    ``terminal_observation`` (per episode, the observation after its last frame).
     """
     probe = _probe(env)
     n = len(probe.muscle_ids)
     exc = np.empty((steps, n), dtype=np.float32)
     act = np.empty((steps, n), dtype=np.float32)
     episode = np.empty(steps, dtype=np.int32)
+    if transitions:
+        obs_dim = int(np.prod(env.observation_space.shape))
+        observation = np.empty((steps, obs_dim), dtype=np.float32)
+        reward = np.empty(steps, dtype=np.float32)
+        terminated = np.zeros(steps, dtype=bool)
+        truncated = np.zeros(steps, dtype=bool)
+        terminal = []
     returns, lengths = [], []
     data = env.unwrapped.data
     t, k = 0, 0
@@ -201,22 +211,32 @@ def record_activations(env: gym.Env, policy_predict: Callable[[np.ndarray, bool]
         obs, _ = env.reset(seed=seed + k)
         total, length, done = 0.0, 0, False
         while not done and t < steps:
+            if transitions:
+                observation[t] = obs
             obs, r, term, trunc, _ = env.step(policy_predict(obs, deterministic))
             exc[t] = data.ctrl[probe.muscle_ids]
             act[t] = data.act[probe.act_adr] if probe.has_act else exc[t]
             episode[t] = k
+            if transitions:
+                reward[t], terminated[t], truncated[t] = r, term, trunc
             total += float(r)
             length += 1
             t += 1
             done = term or trunc
+        if transitions:
+            terminal.append(np.asarray(obs, dtype=np.float32).ravel())
         returns.append(total)
         lengths.append(length)
         k += 1
     returns_a = np.asarray(returns)
     threshold = float(np.percentile(returns_a, percentile)) if percentile > 0 else -np.inf
     kept = returns_a >= threshold
-    return {"excitation": exc, "activation": act, "episode": episode, "episode_returns": returns_a,
-            "episode_lengths": np.asarray(lengths), "kept": kept, "threshold": np.float64(threshold)}
+    out = {"excitation": exc, "activation": act, "episode": episode, "episode_returns": returns_a,
+           "episode_lengths": np.asarray(lengths), "kept": kept, "threshold": np.float64(threshold)}
+    if transitions:
+        out.update(observation=observation, reward=reward, terminated=terminated, truncated=truncated,
+                   terminal_observation=np.stack(terminal))
+    return out
 
 
 # ---- full per-step records -------------------------------------------------------------------------------

@@ -38,10 +38,11 @@ from mshuman.actions import (
 from mshuman.actions.base import META_FILE
 from mshuman.cores import measure_cores
 from mshuman.errors import Interrupted, MshumanError
-from mshuman.io import check_free_space, read_json, save_npz_atomic
+from mshuman.io import check_free_space, read_json, read_npz, save_npz_atomic
 from mshuman.training.algorithms import algorithm
 from mshuman.training.config import TrainConfig
 from mshuman.training.envs import RunEnvs
+from mshuman.training.handover import hand_over
 from mshuman.training.methods import METHODS, Stage, stage_budget
 from mshuman.training.policies import matmul_dtype_warning
 from mshuman.training.evaluation import evaluate_baselines, evaluate_episodes, evaluation_seed, record_activations
@@ -498,8 +499,13 @@ class _Trainer:
         ckpt = run.latest_checkpoint(stage.name)
         init, actor_only = (self.init_source(stage, rep_dir) if ckpt is None and stage_index == 0 and cfg.init_from
                             else (None, False))
-        # running observation statistics, restored from the checkpoint (or the warm start's policy)
-        vec = wrap_normalizer(vec, cfg, ckpt if init is None else init.parent)
+        # a second stage that starts from the first's recording (mshuman.training.handover), on a fresh start
+        handover = ckpt is None and stage_index == 1 and cfg.handover.mode != "fresh"
+        # running observation statistics, restored from the checkpoint (or the warm start's policy, or the first
+        # stage's when the second starts from its recording)
+        first_dir = run.stage_dir(self.method.stages[0].name)
+        vec = wrap_normalizer(vec, cfg, ckpt if ckpt is not None else init.parent if init is not None
+                              else first_dir if handover else None)
         normalize = vec.normalize_obs if cfg.normalize_obs else (lambda o: o)
         if ckpt is not None:
             cstate = read_run_file(ckpt / "state.json")
@@ -527,10 +533,22 @@ class _Trainer:
                      f"(replay buffer {buffer_n} transitions)")
         else:
             replay_seq = -1
-            model = self.algo.build(cfg, vec, budget, cfg.seed + 1000 * stage_index)
+            # a buffer for the stage's own transitions and, starting from the recording, those as well
+            model = self.algo.build(cfg, vec, budget + (cfg.record.steps if handover else 0),
+                                    cfg.seed + 1000 * stage_index)
             if init is not None:
                 warm_start(model, init, actor_only=actor_only)
                 model.policy_warmup = True
+            if handover:
+                self.state.setdefault("handover", {})[stage.name] = info = hand_over(
+                    model, vec, eval_env, read_npz(run.activations_file, hint="retrain the run"), cfg.handover,
+                    cfg.seed + 1000 * stage_index)
+                self.say(f"{stage.name}: starts from the first stage's recording ({cfg.handover.mode}): "
+                         f"{info['transitions']} relabelled transitions in the replay buffer (decoded excitations "
+                         f"within RMS {info['relabel_rmse']:.4f} of the recorded; the latent alone "
+                         f"{info['latent_rmse'] if info['latent_rmse'] is not None else float('nan'):.4f})"
+                         + (f", actor cloned (NLL per action {info['nll_before']:.3f} -> {info['nll_after']:.3f}, "
+                            f"mean |action error| {info['action_mae_after']:.3f})" if "nll_after" in info else ""))
             episodes_before = int(self.state["episodes"])
             self.evals = [r for r in self.evals if r["stage"] != stage.name]  # rows of a killed, uncheckpointed try
             self.say(f"{stage.name}: SAC on '{stage.representation}' ({model.action_space.shape[0]} actions, "
@@ -667,7 +685,8 @@ class _Trainer:
         normalize = load_normalizer(run.stage_dir(first.name), cfg.normalize_obs)
         sac.set_random_seed(RECORD_SEED + 1000 * cfg.seed)  # the stochastic policy's draws: the same after a resume
         rec = record_activations(env, lambda o, det: sac.predict(normalize(o), deterministic=det)[0], cfg.record.steps,
-                                 cfg.record.deterministic, cfg.record.percentile, seed=RECORD_SEED + 1000 * cfg.seed)
+                                 cfg.record.deterministic, cfg.record.percentile, seed=RECORD_SEED + 1000 * cfg.seed,
+                                 transitions=cfg.handover.mode != "fresh")  # the second stage's first data
         save_npz_atomic(run.activations_file, **rec, muscle_names=np.asarray(env.muscle_names))
         kept_frames = int(np.sum(rec["kept"][rec["episode"]]))
         self.state["record"] = {"steps": cfg.record.steps, "episodes": len(rec["kept"]),

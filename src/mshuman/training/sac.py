@@ -56,6 +56,7 @@ def wrap_normalizer(vec, config, saved_dir: Path | None = None):
                                "restore it from a copy or retrain the stage") from exc
         if type(norm) is not cls:  # the statistics are the same fields either way
             norm.__class__ = cls
+        norm.action_space = vec.action_space  # SB3's set_venv keeps the pickled one: another stage's actions
         return norm
     return cls(vec, norm_obs=True, norm_reward=False, clip_obs=float(config.normalize_clip),
                gamma=float(config.sac.gamma))

@@ -1,0 +1,172 @@
+"""The second stage's start from the first stage's recording (mshuman.training.handover): relabelled
+transitions decode back to the recorded excitations, fill SB3's buffer as recorded, and the cloned actor
+reproduces them."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "actions"))
+from standin_task import StandInTask  # noqa: E402
+
+from mshuman.actions import LatentActions, MuscleActions, SarActions  # noqa: E402
+from mshuman.actions.base import action_from_excitation, excitation_from_action  # noqa: E402
+from mshuman.actions.latent import fit_latent  # noqa: E402
+from mshuman.errors import MshumanError  # noqa: E402
+from mshuman.training.handover import (  # noqa: E402
+    clone_actor, fill_replay_buffer, recorded_transitions, relabel)
+
+
+def _excitations(n_frames=400, n=15, rank=4, seed=0):
+    """Excitations in [0.05, 0.9] of low rank, as muscle synergies make them."""
+    rng = np.random.default_rng(seed)
+    basis = rng.uniform(0, 1, size=(rank, n))
+    w = rng.uniform(0, 1, size=(n_frames, rank))
+    u = w @ basis
+    return 0.05 + 0.85 * (u - u.min()) / (u.max() - u.min())
+
+
+@pytest.mark.parametrize("mapping", ["affine", "sigmoid"])
+def test_the_inverse_mapping_gives_back_the_excitation_on_its_range(mapping):
+    a = np.linspace(-1, 1, 41)
+    np.testing.assert_allclose(action_from_excitation(excitation_from_action(a, mapping), mapping), a, atol=1e-9)
+    assert action_from_excitation(np.array([0.0, 1.0]), mapping).tolist() == [-1.0, 1.0]  # beyond: the ends
+
+
+def test_relabelled_latent_actions_decode_within_the_latents_reconstruction_error():
+    env = StandInTask()
+    u = _excitations(n=env.n_muscles)
+    latent = fit_latent(u, "pca-ica", dim=4, seed=0)
+    rep = LatentActions(env, latent)
+    a = relabel(rep, u)
+    assert a.shape == (len(u), 4) and np.all(np.abs(a) <= 1.0)
+    decoded = rep.decode(a.astype(np.float64))
+    inside = np.all(np.abs(latent.encode(u)) <= 1.0, axis=1)  # codes the action box did not clip
+    assert inside.mean() > 0.9
+    np.testing.assert_allclose(decoded[inside], latent.reconstruct(u)[inside], atol=1e-9)  # the latent's error only
+    rms = np.sqrt(np.mean((decoded - u) ** 2))
+    assert rms <= np.sqrt(np.mean((latent.reconstruct(u) - u) ** 2)) + 1e-3 and rms < 0.01
+
+
+@pytest.mark.parametrize("mapping", ["affine", "sigmoid"])
+def test_sar_relabelling_makes_up_the_latents_error_with_its_muscle_part(mapping):
+    env = StandInTask()
+    u = _excitations(n=env.n_muscles, rank=6)
+    rep = SarActions(env, fit_latent(u, "pca-ica", dim=2, seed=0), phi=0.66, mapping=mapping)
+    a = relabel(rep, u)
+    assert a.shape == (len(u), 2 + env.n_muscles)
+    z = np.clip(rep.latent.encode(u), -1, 1)
+    latent_error = np.sqrt(np.mean((rep.latent.decode(z) - u) ** 2))
+    assert latent_error > 0.01  # 2 dimensions miss a rank-6 signal
+    rest = (u - 0.66 * rep.latent.decode(z)) / 0.34  # what the muscle part must add
+    lo, hi = excitation_from_action(np.array([-1.0, 1.0]), mapping).ravel()
+    reachable = np.all((rest >= lo) & (rest <= hi), axis=1)
+    decoded = rep.decode(a.astype(np.float64))
+    assert reachable.mean() > 0.5
+    np.testing.assert_allclose(decoded[reachable], u[reachable], atol=1e-6)  # the blend recovers it exactly
+    assert np.sqrt(np.mean((decoded - u) ** 2)) < 0.5 * latent_error  # and most of it elsewhere
+
+
+def test_muscle_actions_relabel_exactly():
+    env = StandInTask()
+    u = _excitations(n=env.n_muscles)
+    rep = MuscleActions(env, mapping="sigmoid")
+    np.testing.assert_allclose(rep.decode(relabel(rep, u).astype(np.float64)), u, atol=1e-5)
+
+
+def test_a_representation_without_an_encoder_is_named():
+    from mshuman.actions import SynergyActions
+
+    with pytest.raises(MshumanError, match="the synergy representation has no encoder"):
+        SynergyActions(StandInTask()).encode(np.zeros((1, StandInTask().n_muscles)))
+
+
+def _recording():
+    """Two episodes: 3 frames ending in a fall, then 2 frames cut by the recording's end (obs = 10 t + j)."""
+    obs = np.array([[10.0 * t, 10.0 * t + 1] for t in range(5)], np.float32)
+    return {"observation": obs, "episode": np.array([0, 0, 0, 1, 1]), "excitation": np.full((5, 3), 0.5, np.float32),
+            "reward": np.arange(5, dtype=np.float32), "terminated": np.array([0, 0, 1, 0, 0], bool),
+            "truncated": np.zeros(5, bool), "terminal_observation": np.array([[-1.0, -1.0], [-2.0, -2.0]], np.float32)}
+
+
+def test_recorded_transitions_take_the_next_observation_and_the_ends_as_recorded():
+    tr = recorded_transitions(_recording())
+    np.testing.assert_array_equal(tr["next_obs"][:, 0], [10, 20, -1, 40, -2])
+    assert tr["done"].tolist() == [False, False, True, False, False] and not tr["timeout"].any()
+    rec = _recording()
+    rec["truncated"][2] = True
+    rec["terminated"][2] = False  # ended by the time limit instead
+    tr = recorded_transitions(rec)
+    assert tr["done"][2] and tr["timeout"][2]
+    with pytest.raises(MshumanError, match="holds no transitions"):
+        recorded_transitions({"excitation": np.zeros((2, 3))})
+
+
+def test_the_buffer_holds_the_transitions_in_rows_of_its_envs():
+    from stable_baselines3.common.buffers import ReplayBuffer
+
+    tr = recorded_transitions(_recording())
+    box = gym.spaces.Box(-100, 100, (2,), np.float32)
+    buffer = ReplayBuffer(16, box, gym.spaces.Box(-1, 1, (3,), np.float32), n_envs=2,
+                          handle_timeout_termination=True)
+    actions = np.arange(15, dtype=np.float32).reshape(5, 3) / 20
+    assert fill_replay_buffer(buffer, tr, actions) == 4  # the fifth transition does not fill a row
+    assert buffer.pos == 2
+    np.testing.assert_array_equal(buffer.observations[:2].reshape(4, 2), tr["obs"][:4])
+    np.testing.assert_array_equal(buffer.next_observations[:2].reshape(4, 2), tr["next_obs"][:4])
+    np.testing.assert_array_equal(buffer.actions[:2].reshape(4, 3), actions[:4])
+    np.testing.assert_array_equal(buffer.rewards[:2].reshape(4), [0, 1, 2, 3])
+    np.testing.assert_array_equal(buffer.dones[:2].reshape(4), [0, 0, 1, 0])
+
+
+def test_the_cloned_actor_reproduces_the_relabelled_actions():
+    import torch
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.env_checker import check_env  # noqa: F401  (SB3 present)
+
+    class Obs(gym.Env):
+        observation_space = gym.spaces.Box(-1, 1, (4,), np.float32)
+        action_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+
+        def reset(self, *, seed=None, options=None):
+            return np.zeros(4, np.float32), {}
+
+        def step(self, action):
+            return np.zeros(4, np.float32), 0.0, False, False, {}
+
+    torch.manual_seed(0)
+    model = SAC("MlpPolicy", Obs(), policy_kwargs={"net_arch": [32, 32]}, seed=0, device="cpu")
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(-1, 1, (512, 4)).astype(np.float32)
+    target = np.tanh(obs[:, :2] - 0.5 * obs[:, 2:])  # a smooth policy to copy
+    out = clone_actor(model, obs, target, epochs=60, batch_size=64, lr=3e-3, seed=0)
+    assert out["nll_after"] < out["nll_before"] - 1.0
+    assert out["action_mae_after"] < 0.1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["relabel", "relabel-bc"])
+def test_a_tsht_run_whose_second_stage_starts_from_the_recording(tmp_path, mode):
+    import json
+
+    from training_helpers import tiny_config
+
+    from mshuman.training import train
+
+    run = tmp_path / "run"
+    metrics = train(tiny_config("walk", "tsht", **{"handover.mode": mode}), run, progress=False)
+    assert metrics["complete"]
+    progress = json.loads((run / "progress.json").read_text())
+    info = progress["handover"]["train"]
+    assert info["mode"] == mode and info["transitions"] == 96  # the record step's 96 frames, one env
+    assert 0 <= info["relabel_rmse"] <= info["latent_rmse"] + 0.02  # the latent's own error (and the box's clip)
+    assert progress["stages"]["train"]["replay_buffer_size"] == 96 + 96  # the recording, then the stage's own
+    assert ("nll_after" in info) == (mode == "relabel-bc")
+    if mode == "relabel-bc":
+        assert info["nll_after"] < info["nll_before"]
+    assert "starts from the first stage's recording" in (run / "train.log").read_text()
