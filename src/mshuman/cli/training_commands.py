@@ -253,11 +253,18 @@ def cmd_compare(args) -> int:
             raise MshumanError(f"--runtime-env is not JSON ({exc}); give e.g. '{{\"env_vars\": {{\"K\": \"V\"}}}}'")
         if not isinstance(runtime_env, dict):
             raise MshumanError("--runtime-env must be a JSON object (Ray's runtime_env dict)")
-    result = compare_grid([t.strip() for t in args.tasks.split(",") if t.strip()],
-                      [m.strip() for m in args.methods.split(",") if m.strip()], list(range(args.seeds)), args.out,
-                      preset_name=args.preset, overrides=sets, model_options=model_options, jobs=args.jobs,
-                      force=args.force, backend=args.backend, address=args.address, num_cpus=args.num_cpus,
-                      num_gpus=args.num_gpus, runtime_env=runtime_env)
+    try:
+        result = compare_grid([t.strip() for t in args.tasks.split(",") if t.strip()],
+                              [m.strip() for m in args.methods.split(",") if m.strip()], list(range(args.seeds)),
+                              args.out, preset_name=args.preset, overrides=sets, model_options=model_options,
+                              jobs=args.jobs, force=args.force, backend=args.backend, address=args.address,
+                              num_cpus=args.num_cpus, num_gpus=args.num_gpus, runtime_env=runtime_env)
+    except KeyboardInterrupt:
+        from mshuman.errors import Interrupted
+
+        raise Interrupted(f"interrupted; the finished runs are kept in {args.out}/runs and each unfinished one "
+                          "stopped at its last checkpoint; run the same mshuman compare command again to continue "
+                          "(without --force)") from None
     if args.json:
         print_json(result)
     else:

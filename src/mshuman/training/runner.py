@@ -430,8 +430,7 @@ class _Trainer:
                      f"mshuman train --resume {self.run_dir.path}")
             return metrics
         except (KeyboardInterrupt, WorkerFailed) as exc:  # a second Ctrl-C, or a worker that died or hangs
-            why = "interrupted again (a second Ctrl-C): stopped at once" if isinstance(exc, KeyboardInterrupt) \
-                else f"stopped: {exc}"
+            why = "interrupted (Ctrl-C): stopped at once" if isinstance(exc, KeyboardInterrupt) else f"stopped: {exc}"
             message = (f"{why}; {self.last_checkpoint_note()}; continue with: mshuman train --resume "
                        f"{self.run_dir.path}")
             self.run_dir.log(f"[{time.strftime('%Y-%m-%d %H:%M:%S')}] {message}")
