@@ -89,3 +89,51 @@ def test_passive_and_random_are_columns_of_the_table_and_lines_of_the_curves(tmp
 
     png = plot_learning_curves(runs, tmp_path / "curves.png")
     assert png.stat().st_size > 1000
+
+
+def test_table_json_cells_carry_returns_stage_bests_and_card_figures(tmp_path):
+    from mshuman.analysis.comparison import table_json
+
+    runs = []
+    for seed, (collect, train) in enumerate([(5.0, 12.0), (6.0, 4.0)]):  # seed 1: the second stage did worse
+        d = tmp_path / f"walk-tsht-seed{seed}"
+        d.mkdir()
+        evals = [{"stage": "collect", "return_mean": collect / 2}, {"stage": "collect", "return_mean": collect},
+                 {"stage": "train", "return_mean": train}]
+        (d / "eval.json").write_text(json.dumps(evals))
+        r = _summary("walk", "tsht", seed, max(collect, train))
+        r.path = d
+        r.baselines = {"passive": {"return_mean": 30.0 + seed}, "random": {"return_mean": 1.0}}
+        runs.append(r)
+    cards = {runs[0].path: {"fall_only": {"policy": {"upright_s_mean": 8.0, "gait_cycles_mean": 5.0},
+                                          "passive": {"upright_s_mean": 0.3, "gait_cycles_mean": 0.0},
+                                          "random": {"upright_s_mean": 1.1, "gait_cycles_mean": 0.0}},
+                             "card_key": {"episodes": 10, "seed": 7, "seconds": 20.0}}}
+    cells = table_json(runs, cards)["cells"]["walk"]
+    tsht = cells["tsht"]
+    assert tsht["returns"] == [12.0, 6.0] and tsht["mean"] == 9.0 and tsht["sd"] == 3.0 and tsht["seeds"] == [0, 1]
+    assert tsht["stage_best"] == [{"collect": 5.0, "train": 12.0}, {"collect": 6.0, "train": 4.0}]
+    assert tsht["upright_s"] == 8.0 and tsht["upright_s_per_seed"] == [8.0, None]  # seed 1 has no card
+    assert cells["passive"]["returns"] == [30.5] and cells["passive"]["upright_s"] == 0.3
+    assert cells["random"]["gait_cycles"] == 0.0
+
+
+@pytest.mark.slow
+def test_compare_runs_writes_table_json_with_cached_cards(tmp_path):
+    from training_helpers import tiny_config
+
+    from mshuman.analysis.comparison import CARD_FILE, write_comparison
+    from mshuman.training import train
+
+    run = tmp_path / "walk-tsht-seed0"
+    train(tiny_config("walk", "tsht"), run, progress=False)
+    result = write_comparison([run], tmp_path / "cmp", card_episodes=1)
+    table = json.loads((tmp_path / "cmp" / "table.json").read_text())
+    cell = table["cells"]["walk"]["tsht"]
+    card = json.loads((run / CARD_FILE).read_text())
+    assert cell["upright_s"] == card["fall_only"]["policy"]["upright_s_mean"] and cell["gait_cycles"] is not None
+    assert set(cell["stage_best"][0]) == {"collect", "train"} and result["table_json"].endswith("table.json")
+    assert table["card"] == [{"episodes": 1, "seed": 7, "seconds": 20.0}]
+    stamp = (run / CARD_FILE).stat().st_mtime_ns
+    write_comparison([run], tmp_path / "cmp", card_episodes=1)  # cached: not made again
+    assert (run / CARD_FILE).stat().st_mtime_ns == stamp

@@ -3,7 +3,9 @@ over seeds) and Fig. 5 (evaluation return against environment steps, one panel p
 
 Inputs are run directories written by ``mshuman train`` / ``mshuman compare`` (their ``config.json``,
 ``metrics.json`` and ``eval.json``). Outputs: ``table.md`` (tasks as rows, methods as columns, like Table I),
-``table.csv`` (one row per task and method: n_seeds, mean, std, the per-seed values) and
+``table.csv`` (one row per task and method: n_seeds, mean, std, the per-seed values), ``table.json`` (the same
+cells keyed ``cells.<task>.<method>`` with the per-seed returns, each two-stage run's best evaluation per stage
+and, when the score card was asked for, its seconds upright and complete gait cycles) and
 ``learning_curves.png``. Colours per method come from :mod:`mshuman.analysis.style`, so a method has the
 same colour in every figure.
 
@@ -257,17 +259,122 @@ def plot_learning_curves(runs: list[RunSummary], path: str | Path, dpi: int = 12
     return path
 
 
-def write_comparison(run_dirs: list[str | Path], out: str | Path) -> dict:
-    """Table (Markdown + CSV) and learning curves of ``run_dirs`` into ``out``; returns the paths and rows."""
+# ---- score cards of the cells and table.json ---------------------------------------------------------------
+CARD_FILE = "scorecard.json"  # a run's cached card (fall test only) of its best-evaluated policy
+CARD_SEED = 7  # the first episode seed of the cells' cards (disjoint from every run's own evaluations)
+
+
+def stage_best(path: str | Path) -> dict[str, float]:
+    """The best evaluation return of each stage of a run (its ``eval.json``, the same episodes throughout)."""
+    evals = json.loads((Path(path) / "eval.json").read_text()) if (Path(path) / "eval.json").is_file() else []
+    best: dict[str, float] = {}
+    for row in evals:
+        best[row["stage"]] = max(best.get(row["stage"], -np.inf), float(row["return_mean"]))
+    return best
+
+
+def run_card(path: str | Path, episodes: int, seed: int = CARD_SEED, seconds: float | None = None,
+             progress: bool = False) -> dict:
+    """The walking score card of the run's best-evaluated policy (the stage whose ``best/`` scored highest: the
+    policy behind its maximum return), cached as the run's ``scorecard.json`` and made again when the cached
+    one was made with other episodes, seed or length."""
+    from mshuman.analysis.scorecard import DEFAULT_SECONDS, scorecard
+
+    path = Path(path)
+    seconds = DEFAULT_SECONDS if seconds is None else float(seconds)
+    key = {"episodes": int(episodes), "seed": int(seed), "seconds": seconds}
+    cached = path / CARD_FILE
+    if cached.is_file():
+        try:
+            old = json.loads(cached.read_text())
+        except (OSError, ValueError):
+            old = {}
+        if old.get("card_key") == key:
+            return old
+    bests = {name: json.loads((path / name / "best" / "best.json").read_text())["return_mean"]
+             for name in ("collect", "train") if (path / name / "best" / "best.json").is_file()}
+    stage = max(bests, key=bests.get) if bests else None
+    card = scorecard(path, episodes=episodes, seed=seed, seconds=seconds, stage=stage, best=stage is not None,
+                     progress=progress)
+    card["card_key"] = key
+    from mshuman.io import write_json_atomic
+
+    write_json_atomic(cached, card)
+    return card
+
+
+def _fall_only(card: dict, name: str, key: str):
+    value = ((card.get("fall_only") or {}).get(name) or {}).get(key)
+    return None if value is None else float(value)
+
+
+def table_json(runs: list[RunSummary], cards: dict[Path, dict] | None = None) -> dict:
+    """Table I as data: ``cells.<task>.<method>`` with ``returns`` (each seed's maximum evaluation return),
+    ``mean``, ``sd`` (population sd over seeds, as ``table.md``), ``seeds``, ``upright_s`` and ``gait_cycles``
+    (mean over seeds of the card's fall-test-only seconds upright and complete gait cycles, None without cards;
+    per seed under ``upright_s_per_seed``, ``gait_cycles_per_seed``) and, for two-stage methods, ``stage_best``
+    (one ``{"collect": x, "train": y}`` per seed); ``passive`` and ``random`` the same from every run's
+    baselines (``returns`` one value: their mean over the task's runs)."""
+    cards = cards or {}
+
+    def mean(values):
+        values = [v for v in values if v is not None]
+        return float(np.mean(values)) if values else None
+
+    cells: dict[str, dict] = {}
+    for task in _ordered({r.task for r in runs}, tuple(TASKS)):
+        cell = cells.setdefault(task, {})
+        for method in _ordered({r.method for r in runs if r.task == task}, tuple(METHODS)):
+            group = sorted((r for r in runs if r.task == task and r.method == method and r.max_eval_return is not None),
+                           key=lambda r: r.seed)
+            if not group:
+                continue
+            vals = [float(r.max_eval_return) for r in group]
+            up = [_fall_only(cards[r.path], "policy", "upright_s_mean") if r.path in cards else None for r in group]
+            gc = [_fall_only(cards[r.path], "policy", "gait_cycles_mean") if r.path in cards else None for r in group]
+            entry = {"seeds": [r.seed for r in group], "returns": vals, "mean": float(np.mean(vals)),
+                     "sd": float(np.std(vals)), "complete": [r.complete for r in group],
+                     "upright_s": mean(up), "gait_cycles": mean(gc), "upright_s_per_seed": up,
+                     "gait_cycles_per_seed": gc}
+            if method in METHODS and METHODS[method].two_stage:
+                entry["stage_best"] = [{k: v for k, v in stage_best(r.path).items()} for r in group]
+            cell[method] = entry
+        for name in BASELINE_ORDER:
+            group = [r for r in runs if r.task == task and name in r.baselines]
+            if not group:
+                continue
+            vals = [float(r.baselines[name]["return_mean"]) for r in group]
+            with_card = [r for r in runs if r.task == task and r.path in cards]
+            cell[name] = {"returns": [float(np.mean(vals))], "mean": float(np.mean(vals)), "sd": float(np.std(vals)),
+                          "upright_s": mean([_fall_only(cards[r.path], name, "upright_s_mean") for r in with_card]),
+                          "gait_cycles": mean([_fall_only(cards[r.path], name, "gait_cycles_mean")
+                                               for r in with_card])}
+    card_keys = sorted({json.dumps(c.get("card_key"), sort_keys=True) for c in cards.values()})
+    return {"cells": cells, "card": [json.loads(k) for k in card_keys],
+            "note": "returns: maximum deterministic evaluation return of each run on its own evaluation episodes; "
+                    "upright_s, gait_cycles: the walking score card, fall test only, of each run's best-evaluated "
+                    "policy on fresh episodes (card)"}
+
+
+def write_comparison(run_dirs: list[str | Path], out: str | Path, card_episodes: int = 0,
+                     progress: bool = False) -> dict:
+    """Table (Markdown, CSV, JSON) and learning curves of ``run_dirs`` into ``out``; with ``card_episodes`` the
+    score card of each finished run's best policy too (:func:`run_card`, cached in the run). Returns the paths
+    and rows."""
     runs = [load_run(p) for p in run_dirs]
     if not runs:
         raise MshumanError("no run directories to compare")
     out = Path(out)
     rows = comparison_rows(runs)
     md, csv_path = write_table(rows, out / "table.md", out / "table.csv")
+    cards = {r.path: run_card(r.path, card_episodes, progress=progress) for r in runs if card_episodes > 0
+             and r.complete}
+    from mshuman.io import write_json_atomic
+
+    table = write_json_atomic(out / "table.json", table_json(runs, cards), parents=True)
     png = plot_learning_curves(runs, out / "learning_curves.png")
-    return {"table_md": str(md), "table_csv": str(csv_path), "learning_curves": str(png), "rows": rows,
-            "incomplete": [str(r.path) for r in runs if not r.complete]}
+    return {"table_md": str(md), "table_csv": str(csv_path), "table_json": str(table),
+            "learning_curves": str(png), "rows": rows, "incomplete": [str(r.path) for r in runs if not r.complete]}
 
 
 def compare_grid(tasks: list[str], methods: list[str], seeds: list[int], out: str | Path, **options) -> dict:
@@ -279,7 +386,9 @@ def compare_grid(tasks: list[str], methods: list[str], seeds: list[int], out: st
     """
     from mshuman.training.compare import run_grid
 
+    card_episodes = int(options.pop("card_episodes", 0) or 0)
     grid = run_grid(tasks, methods, seeds, out, **options)
-    result = write_comparison(grid["run_dirs"], out) if grid["run_dirs"] else {"rows": []}
+    result = write_comparison(grid["run_dirs"], out, card_episodes=card_episodes,
+                              progress=bool(options.get("progress", True))) if grid["run_dirs"] else {"rows": []}
     result.update(runs=grid["runs"], failed=grid["failed"])
     return result

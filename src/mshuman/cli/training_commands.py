@@ -106,6 +106,9 @@ def register(sub) -> None:
     p.add_argument("--force", action="store_true", help="redo every run of a previous comparison in DIR")
     p.add_argument("--runs", nargs="+", default=None, metavar="RUN",
                    help="only tabulate and plot these existing run directories (from mshuman train) into --out")
+    p.add_argument("--card-episodes", type=int, default=0, metavar="N",
+                   help="also the walking score card (fall test only, N fresh episodes from seed 7) of each finished "
+                        "run's best policy: seconds upright and gait cycles per cell of table.json (default 0: none)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_compare)
 
@@ -234,7 +237,7 @@ def cmd_compare(args) -> int:
     from mshuman.errors import MshumanError
 
     if args.runs:
-        result = write_comparison(args.runs, args.out)
+        result = write_comparison(args.runs, args.out, card_episodes=args.card_episodes)
         if args.json:
             print_json(result)
         else:
@@ -258,7 +261,8 @@ def cmd_compare(args) -> int:
                               [m.strip() for m in args.methods.split(",") if m.strip()], list(range(args.seeds)),
                               args.out, preset_name=args.preset, overrides=sets, model_options=model_options,
                               jobs=args.jobs, force=args.force, backend=args.backend, address=args.address,
-                              num_cpus=args.num_cpus, num_gpus=args.num_gpus, runtime_env=runtime_env)
+                              num_cpus=args.num_cpus, num_gpus=args.num_gpus, runtime_env=runtime_env,
+                              card_episodes=args.card_episodes)
     except KeyboardInterrupt:
         from mshuman.errors import Interrupted
 
