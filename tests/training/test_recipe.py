@@ -162,3 +162,15 @@ def test_worker_processes_that_cannot_fit_in_memory_are_refused_with_a_count_tha
     check_worker_memory(8, available_gb=20.0)  # fits: nothing said
     with pytest.raises(MshumanError, match=r"64 worker processes need about 64 GB .* 20 GB are free; give --n-envs 16"):
         check_worker_memory(64, available_gb=20.0)
+
+
+def test_the_cpu_table_preset_is_the_walking_recipe_at_300k_steps_per_stage():
+    for task in ("walk", "exo", "prosthetic"):
+        for method in ("tsht", "e2e", "sar", "sar-ours"):
+            cfg = preset("cpu-table", task, method).validate()
+            assert (cfg.model, cfg.collect_steps, cfg.train_steps, cfg.n_envs) == ("ms-human-700-locomotion",
+                                                                                   300_000, 300_000, 4)
+            assert cfg.sac.env_steps_per_update == 16 and cfg.update_schedule() == (4, 1)
+            assert cfg.env_kwargs == {"termination": {"max_tracking_rms": 0.15}, "max_cycles": 18}
+            assert (cfg.eval.freq, cfg.record.steps, cfg.checkpoint_freq) == (25_000, 50_000, 50_000)
+            assert cfg.action_mapping == "sigmoid" and cfg.normalize_obs  # the recipe, as the quick preset's

@@ -137,3 +137,26 @@ def test_compare_runs_writes_table_json_with_cached_cards(tmp_path):
     stamp = (run / CARD_FILE).stat().st_mtime_ns
     write_comparison([run], tmp_path / "cmp", card_episodes=1)  # cached: not made again
     assert (run / CARD_FILE).stat().st_mtime_ns == stamp
+
+
+@pytest.mark.slow
+def test_a_grid_run_stops_at_the_grids_time_limit_and_the_same_call_continues_it(tmp_path, monkeypatch):
+    import time
+
+    from training_helpers import tiny_config
+
+    from mshuman.training.compare import _worker
+    from mshuman.training.sac import StopCallback
+
+    run = tmp_path / "walk-e2e-seed0"
+    cfg = tiny_config("walk", "e2e").to_dict()
+    assert _worker(cfg, str(run), deadline=time.time() - 1.0) == {"status": "stopped", "reason": "time limit",
+                                                                   "wall_time_s": 0.0}
+    assert not run.exists()  # nothing started after the deadline
+    monkeypatch.setattr(StopCallback, "expired", lambda self: self.model.num_timesteps >= 56)
+    first = _worker(cfg, str(run), deadline=time.time() + 3600.0)
+    assert first["status"] == "stopped" and first["reason"] == "time limit" and first["env_steps"] == 56
+    monkeypatch.undo()
+    done = _worker(cfg, str(run))
+    assert done["status"] == "complete"
+    assert json.loads((run / "metrics.json").read_text())["env_steps"] == 192

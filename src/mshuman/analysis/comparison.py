@@ -390,5 +390,5 @@ def compare_grid(tasks: list[str], methods: list[str], seeds: list[int], out: st
     grid = run_grid(tasks, methods, seeds, out, **options)
     result = write_comparison(grid["run_dirs"], out, card_episodes=card_episodes,
                               progress=bool(options.get("progress", True))) if grid["run_dirs"] else {"rows": []}
-    result.update(runs=grid["runs"], failed=grid["failed"])
+    result.update(runs=grid["runs"], failed=grid["failed"], stopped=grid.get("stopped", []))
     return result

@@ -106,6 +106,8 @@ def register(sub) -> None:
     p.add_argument("--force", action="store_true", help="redo every run of a previous comparison in DIR")
     p.add_argument("--runs", nargs="+", default=None, metavar="RUN",
                    help="only tabulate and plot these existing run directories (from mshuman train) into --out")
+    p.add_argument("--time-limit", default=None, metavar="T", help="stop every run at a checkpoint once T of wall "
+                   "time (3600, 90m, 2.5h) has passed since the grid started; the same command continues them")
     p.add_argument("--card-episodes", type=int, default=0, metavar="N",
                    help="also the walking score card (fall test only, N fresh episodes from seed 7) of each finished "
                         "run's best policy: seconds upright and gait cycles per cell of table.json (default 0: none)")
@@ -246,6 +248,7 @@ def cmd_compare(args) -> int:
             print(f"table: {result['table_md']}, {result['table_csv']}\nlearning curves: {result['learning_curves']}")
         return 0
 
+    time_limit = parse_duration(args.time_limit, "--time-limit") if args.time_limit else None
     sets = [s for s in _overrides(args) if not s.startswith(("model=", "model_file=", "model_dir="))]
     model_options = {"model": args.model, "model_file": args.model_file, "model_dir": args.model_dir}
     runtime_env = None
@@ -262,7 +265,7 @@ def cmd_compare(args) -> int:
                               args.out, preset_name=args.preset, overrides=sets, model_options=model_options,
                               jobs=args.jobs, force=args.force, backend=args.backend, address=args.address,
                               num_cpus=args.num_cpus, num_gpus=args.num_gpus, runtime_env=runtime_env,
-                              card_episodes=args.card_episodes)
+                              card_episodes=args.card_episodes, time_limit_s=time_limit)
     except KeyboardInterrupt:
         from mshuman.errors import Interrupted
 
@@ -278,6 +281,9 @@ def cmd_compare(args) -> int:
             print(f"table: {result['table_md']}, {result['table_csv']}\nlearning curves: {result['learning_curves']}")
         if result["failed"]:
             print(f"failed runs: {', '.join(result['failed'])} (see their error.txt)", file=sys.stderr)
+        if result.get("stopped"):
+            print(f"stopped at the time limit: {', '.join(result['stopped'])}; run the same command again to "
+                  "continue them", file=sys.stderr)
     return 1 if result["failed"] else 0
 
 

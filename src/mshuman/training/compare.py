@@ -79,16 +79,23 @@ def run_resources(config: TrainConfig, num_cpus: float | None = None, num_gpus: 
     return {"num_cpus": float(num_cpus), "num_gpus": float(num_gpus)}
 
 
-def _worker(config_dict: dict, run_dir: str) -> dict:
-    """Train or resume one run (in a worker process); never raises."""
+def _worker(config_dict: dict, run_dir: str, deadline: float | None = None) -> dict:
+    """Train or resume one run (in a worker process) until the grid's ``deadline`` (``time.time()``; None: none);
+    never raises."""
     from mshuman.training.runner import resume, train
 
     t = time.perf_counter()
+    limit = None if deadline is None else deadline - time.time()
+    if limit is not None and limit <= 0:
+        return {"status": "stopped", "reason": "time limit", "wall_time_s": 0.0}
     try:
         if (Path(run_dir) / "config.json").is_file():
-            metrics = resume(run_dir, progress=False)
+            metrics = resume(run_dir, progress=False, time_limit_s=limit)
         else:
-            metrics = train(TrainConfig.from_dict(config_dict), run_dir, progress=False)
+            metrics = train(TrainConfig.from_dict(config_dict), run_dir, progress=False, time_limit_s=limit)
+        if not metrics.get("complete"):
+            return {"status": "stopped", "reason": metrics.get("stopped") or "?", "env_steps": metrics["env_steps"],
+                    "wall_time_s": time.perf_counter() - t}
         return {"status": "complete", "max_eval_return": metrics["max_eval_return"],
                 "wall_time_s": time.perf_counter() - t}
     except Exception as exc:  # noqa: BLE001 - reported in grid.json, the grid goes on
@@ -101,8 +108,10 @@ def run_grid(tasks: list[str], methods: list[str], seeds: list[int], out: str | 
              overrides: list[str] | dict | None = None, model_options: dict | None = None, jobs: int | None = None,
              force: bool = False, progress: bool = True, backend: str = "process", address: str | None = None,
              num_cpus: float | None = None, num_gpus: float | None = None,
-             runtime_env: dict | None = None) -> dict:
-    """Run (or resume) every run of the grid into ``out/runs``.
+             runtime_env: dict | None = None, time_limit_s: float | None = None) -> dict:
+    """Run (or resume) every run of the grid into ``out/runs``; with ``time_limit_s`` every run stops at a
+    checkpoint once that much wall time has passed since the grid started (``status`` "stopped"), and the same
+    call again continues them run by run.
 
     ``backend="process"``: ``jobs`` processes at a time on this machine (default one per CPU core).
     ``backend="ray"``: one Ray task per run with the request of :func:`run_resources` (``num_cpus``,
@@ -122,6 +131,7 @@ def run_grid(tasks: list[str], methods: list[str], seeds: list[int], out: str | 
         raise MshumanError("address, num_cpus, num_gpus and runtime_env are Ray requests; give backend='ray' "
                            "(--backend ray)")
     out = Path(out)
+    deadline = None if time_limit_s is None else time.time() + float(time_limit_s)
     configs = grid_configs(tasks, methods, seeds, preset_name, overrides, model_options)
     requests = {name: run_resources(cfg, num_cpus, num_gpus) for name, cfg in configs.items()}
     ray = _import_ray() if backend == "ray" else None
@@ -157,13 +167,13 @@ def run_grid(tasks: list[str], methods: list[str], seeds: list[int], out: str | 
     if todo:
         own = False
         if backend == "process":
-            where, results = f"{jobs} at a time", _process_results(todo, jobs)
+            where, results = f"{jobs} at a time", _process_results(todo, jobs, deadline)
         else:
             own = _ray_connect(ray, address, runtime_env, todo, requests, jobs)
             have = ray.cluster_resources()
             where = (f"as Ray tasks on {address or ('a local Ray instance' if own else 'the connected cluster')} "
                      f"({have.get('CPU', 0):g} CPUs, {have.get('GPU', 0):g} GPUs)")
-            results = _ray_results(ray, todo, requests)
+            results = _ray_results(ray, todo, requests, deadline)
         print(f"compare: {len(todo)} run(s) to do ({len(configs) - len(todo)} already complete), {where}; "
               f"logs in {runs_dir}/<run>/train.log", file=sys.stderr)
         bar = tqdm(total=len(todo), unit="run", disable=not progress, file=sys.stderr, desc="compare")
@@ -172,7 +182,9 @@ def run_grid(tasks: list[str], methods: list[str], seeds: list[int], out: str | 
                 status[name] = r
                 write_json_atomic(out / "grid.json", grid)
                 line = (f"{name}: max eval return {r['max_eval_return']:.2f} ({r['wall_time_s']:.0f} s)"
-                        if r["status"] == "complete" else f"{name}: FAILED: {r['error']}")
+                        if r["status"] == "complete" else
+                        f"{name}: stopped ({r['reason']}) at a checkpoint; the same command continues it"
+                        if r["status"] == "stopped" else f"{name}: FAILED: {r['error']}")
                 bar.write(line, file=sys.stderr)
                 bar.update(1)
         finally:
@@ -181,13 +193,14 @@ def run_grid(tasks: list[str], methods: list[str], seeds: list[int], out: str | 
                 ray.shutdown()
     write_json_atomic(out / "grid.json", grid)
     return {"runs": status, "failed": sorted(n for n, s in status.items() if s.get("status") == "failed"),
+            "stopped": sorted(n for n, s in status.items() if s.get("status") == "stopped"),
             "run_dirs": [str(runs_dir / n) for n in configs if (runs_dir / n / "metrics.json").is_file()]}
 
 
-def _process_results(todo: list, jobs: int) -> Iterator[tuple[str, dict]]:
+def _process_results(todo: list, jobs: int, deadline: float | None = None) -> Iterator[tuple[str, dict]]:
     """(run name, result of :func:`_worker`) in completion order, ``jobs`` spawned processes at a time."""
     with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
-        futures = {pool.submit(_worker, cfg.to_dict(), str(d)): name for name, cfg, d in todo}
+        futures = {pool.submit(_worker, cfg.to_dict(), str(d), deadline): name for name, cfg, d in todo}
         for fut in as_completed(futures):
             yield futures[fut], fut.result()
 
@@ -223,10 +236,11 @@ def _ray_connect(ray, address: str | None, runtime_env: dict | None, todo: list,
     return True
 
 
-def _ray_results(ray, todo: list, requests: dict[str, dict]) -> Iterator[tuple[str, dict]]:
+def _ray_results(ray, todo: list, requests: dict[str, dict], deadline: float | None = None
+                 ) -> Iterator[tuple[str, dict]]:
     """(run name, result of :func:`_worker`) in completion order, one Ray task per run."""
     task = ray.remote(_worker)
-    refs = {task.options(**requests[name]).remote(cfg.to_dict(), str(Path(d).resolve())): name
+    refs = {task.options(**requests[name]).remote(cfg.to_dict(), str(Path(d).resolve()), deadline): name
             for name, cfg, d in todo}  # absolute paths: a runtime_env working_dir changes the runs' directory
     pending = list(refs)
     while pending:

@@ -1,4 +1,4 @@
-"""Training configuration: plain dataclasses, two presets (``paper`` and ``quick``), overrides by name.
+"""Training configuration: plain dataclasses, three presets (``paper``, ``quick``, ``cpu-table``), overrides by name.
 
 A run's whole configuration is one :class:`TrainConfig`; ``mshuman train`` writes it, resolved, to the run
 directory (``config.json``), and ``--resume`` reads it back. Change anything with ``--set key=value``
@@ -26,6 +26,12 @@ Presets (:func:`preset`):
   evaluation of 5 episodes every 5000 steps, one torch thread while sampling (several threads thrash on busy
   cores) and one per core for the updates, during which the env workers wait.
 
+* ``cpu-table`` — Table I at CPU scale (issue "Table I at CPU scale", docs/training.md "Comparison"): ``quick``
+  on the MS-Human-700 legs model with M = N = 300,000, 4 envs, one gradient step per 16 env steps, episodes
+  of 18 reference cycles (21 s at the legs reference) under the recipe's tracking limit, evaluation every 25k
+  steps, 50,000 recorded steps, checkpoints every 50k: the recipe that made the legs model walk, the same for
+  every method and task.
+
 Units: steps are environment (control) steps, summed over parallel envs (SB3's ``num_timesteps``); a stage's
 budget is rounded up to whole rollouts of ``train_freq * n_envs`` steps.
 """
@@ -43,7 +49,7 @@ from mshuman.envs import TASKS
 from mshuman.errors import MshumanError
 from mshuman.settings import AT_LEAST_ONE, FRACTION, NON_NEGATIVE, POSITIVE, check_fields
 
-PRESETS = ("paper", "quick")
+PRESETS = ("paper", "quick", "cpu-table")
 VEC_ENVS = ("dummy", "subproc", "workers", "warp")  # how the training envs run (mshuman.training.envs.RunEnvs)
 LR_SCHEDULES = ("constant", "linear")
 
@@ -412,6 +418,13 @@ def preset(name: str, task: str = "walk", method: str = "tsht") -> TrainConfig:
                            sac=SacConfig(net_arch_pi=list(net), net_arch_qf=list(net), learning_rate=5e-4,
                                          env_steps_per_update=64, **RECIPE_SAC),
                            latent=LatentConfig(dim=50), **recipe)
+    if name == "cpu-table":
+        recipe["env_kwargs"]["max_cycles"] = 18
+        return dataclasses.replace(
+            preset("quick", task, method), preset=name, model="ms-human-700-locomotion", collect_steps=300_000,
+            train_steps=300_000, n_envs=4, env_kwargs=recipe["env_kwargs"], eval=EvalConfig(freq=25_000, episodes=5),
+            record=RecordConfig(steps=50_000, percentile=50.0), checkpoint_freq=50_000,
+            sac=dataclasses.replace(preset("quick", task, method).sac, env_steps_per_update=16))
     return TrainConfig(
         task=task, method=method, preset=name, collect_steps=40_000, train_steps=20_000, device="cpu",
         n_envs=2, vec_env="workers",
