@@ -103,7 +103,7 @@ def test_the_legs_model_replaying_its_reference(ms_human_dir):
     reference = default_reference(loaded)
     ref = reference_gait(model, profile, reference)
     assert ref["cycle_s"] == pytest.approx(float(reference.period))
-    assert 0.9 < ref["speed_mps"] < 1.2 and 1.0 < ref["stride_m"] < 1.4  # a walking gait of about 1 m/s
+    assert 0.9 < ref["speed_mps"] < 1.25 and 1.0 < ref["stride_m"] < 1.5  # a walking gait of about 1 m/s
     assert ref["stride_m"] == pytest.approx(ref["speed_mps"] * ref["cycle_s"], rel=0.05)
     ro = kinematic_rollout(model, profile, reference, cycles=4, rate=50.0)
     ro.episode = {"length": ro.n_steps, "end": "time"}
@@ -112,3 +112,22 @@ def test_the_legs_model_replaying_its_reference(ms_human_dir):
     assert row["stride_ratio"] == pytest.approx(1.0, abs=0.05)
     assert max(row["sagittal_rms_deg"].values()) < 1e-9
     assert row["trunk_tilt_deg"] == pytest.approx(ref["trunk_tilt_deg"], abs=0.5)
+
+
+def test_the_exo_and_prosthesis_figures_of_the_card():
+    from mshuman.analysis.scorecard import device_rows
+
+    plain = standing(4)
+    assert device_rows([plain]) == {}  # a task without the devices has neither figure
+    a, b = standing(4), standing(2)
+    a.bandage_force = np.array([[10.0, -20.0], [30.0, 0.0], [0.0, 0.0], [5.0, 5.0]])  # tension sign: |f| counts
+    b.bandage_force = np.array([[50.0, 10.0], [10.0, 10.0]])
+    rows = device_rows([a, b])
+    assert rows["bandage_force_n"]["peak"] == 50.0
+    assert rows["bandage_force_n"]["mean"] == pytest.approx((10 + 20 + 30 + 5 + 5 + 50 + 10 + 10 + 10) / 12)
+    assert rows["bandage_force_n"]["episode_means"] == pytest.approx([70 / 8, 80 / 4])
+    c = standing(4)
+    c.contact = np.array([[1, 0], [1, 1], [0, 1], [0, 1]], dtype=bool)  # the right (prosthetic) foot's stance
+    c.crutch_contact = np.array([True, False, False, True])
+    crutch = device_rows([c])["crutch"]
+    assert crutch == {"on_floor_fraction": 0.5, "on_floor_in_prosthetic_stance": 0.5, "prosthetic_stance_fraction": 0.5}

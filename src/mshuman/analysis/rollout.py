@@ -61,6 +61,8 @@ class Rollout:
     foot_force: np.ndarray | None = None
     assist: np.ndarray | None = None
     torso_pos: np.ndarray | None = None
+    bandage_force: np.ndarray | None = None  # (T, B) the exo's bandage tensions, N
+    crutch_contact: np.ndarray | None = None  # (T,) the crutch's tip on the floor
     label: str = "simulation"
     episode: dict = field(default_factory=dict)
 
@@ -135,8 +137,16 @@ class Rollout:
         return cls(time=time, qpos=qpos, contact=np.asarray(contact, dtype=bool), pelvis_pos=pelvis, foot_pos=feet,
                    torso_pos=torso, act=pick("act"), ctrl=pick("ctrl"), qvel=pick("qvel"),
                    ref_qpos=ref, reward=pick("reward", "rewards"), assist=pick("assist_force"),
-                   foot_force=pick("foot_force"),
-                   reward_terms=terms, label=label, episode=episode)
+                   foot_force=pick("foot_force"), bandage_force=_present(pick("bandage_force")),
+                   crutch_contact=pick("crutch_contact"), reward_terms=terms, label=label, episode=episode)
+
+
+def _present(rows):
+    """``rows`` as an array, None when it holds no column (a task without that device)."""
+    if rows is None:
+        return None
+    rows = np.asarray(rows, dtype=float)
+    return rows if rows.ndim == 2 and rows.shape[1] > 0 else None
 
 
 @dataclass

@@ -153,7 +153,30 @@ def card_row(rollouts: list[Rollout], layout: Layout, reference: dict, control_d
         "trunk_tilt_max_deg": max((m for m in map(_mean, tilts) if m is not None), default=None),
         "reward_per_step": per_step,
         "reward_fraction": _ratio(per_step, playback_reward),
+        **device_rows(rollouts),  # the prosthesis is on the right (mshuman.models.prosthesis)
     }
+
+
+def device_rows(rollouts: list[Rollout], prosthetic_side: str = "r") -> dict:
+    """The exo's and the prosthesis' own figures, where the episodes have them: ``bandage_force_n`` (mean and
+    peak over the episodes' steps of the bandage tensions, N, all bandages and each episode's mean) and
+    ``crutch`` (the share of steps the crutch's tip is on the floor, the same share within the prosthetic
+    foot's stance, and the prosthetic foot's share of stance)."""
+    out: dict = {}
+    forces = [np.abs(ro.bandage_force) for ro in rollouts if ro.bandage_force is not None and len(ro.bandage_force)]
+    if forces:
+        allf = np.concatenate(forces)
+        out["bandage_force_n"] = {"mean": float(allf.mean()), "peak": float(allf.max()),
+                                  "episode_means": [float(f.mean()) for f in forces]}
+    crutch = [ro for ro in rollouts if ro.crutch_contact is not None]
+    if crutch:
+        side = SIDES.index(prosthetic_side)
+        touch = np.concatenate([np.asarray(ro.crutch_contact, bool) for ro in crutch])
+        stance = np.concatenate([np.asarray(ro.contact, bool)[:, side] for ro in crutch])
+        out["crutch"] = {"on_floor_fraction": float(touch.mean()),
+                         "on_floor_in_prosthetic_stance": float(touch[stance].mean()) if stance.any() else None,
+                         "prosthetic_stance_fraction": float(stance.mean())}
+    return out
 
 
 # ---- on a run ----------------------------------------------------------------------------------------------
@@ -364,4 +387,14 @@ def format_card(card: dict) -> list[str]:
             lines.append("    " + " ".join(cells))
         ended = ", ".join(f"{k} {v}" for k, v in rows["policy"]["ended"].items() if v)
         lines.append(f"    the policy's episodes ended by: {ended}")
+        for name in POLICIES:
+            row = rows[name]
+            if "bandage_force_n" in row:
+                f = row["bandage_force_n"]
+                lines.append(f"    {name}: exo bandage force {f['mean']:.1f} N mean, {f['peak']:.1f} N peak")
+            if "crutch" in row:
+                c = row["crutch"]
+                lines.append(f"    {name}: crutch on the floor {100 * c['on_floor_fraction']:.0f} % of the steps, "
+                             f"{_f(None if c['on_floor_in_prosthetic_stance'] is None else 100 * c['on_floor_in_prosthetic_stance'], '.0f')} % "
+                             f"of the prosthetic foot's stance ({100 * c['prosthetic_stance_fraction']:.0f} % of the steps)")
     return lines

@@ -47,12 +47,29 @@ class _Probe:
                     self.side_of_geom[gid] = k
         self.is_floor = (m.geom_type == mujoco.mjtGeom.mjGEOM_PLANE) & (m.geom_bodyid == 0)
         self._wrench = np.zeros(6)
+        from mshuman.models.prosthesis import CRUTCH_TIP
+
+        self.crutch_tip = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, CRUTCH_TIP)  # -1: no crutch
 
     def excitation(self, data: mujoco.MjData) -> np.ndarray:
         return data.ctrl[self.muscle_ids].copy()
 
     def activation(self, data: mujoco.MjData) -> np.ndarray:
         return data.act[self.act_adr].copy() if self.has_act else data.ctrl[self.muscle_ids].copy()
+
+    def crutch(self, data: mujoco.MjData) -> tuple[bool, float]:
+        """Whether the crutch's tip touches the floor and the floor's normal force on it, N (False, 0 without a
+        crutch)."""
+        if self.crutch_tip < 0 or data.ncon == 0:
+            return False, 0.0
+        g = data.contact.geom[:data.ncon]
+        hits = np.flatnonzero(((g[:, 0] == self.crutch_tip) & self.is_floor[g[:, 1]])
+                              | ((g[:, 1] == self.crutch_tip) & self.is_floor[g[:, 0]]))
+        force = 0.0
+        for i in hits:
+            mujoco.mj_contactForce(self.model, data, int(i), self._wrench)
+            force += self._wrench[0]
+        return bool(len(hits)), float(force)
 
     def feet(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
         """((2,) bool, (2,) N): whether the right, left foot geoms touch the floor, and the floor's normal force
@@ -241,7 +258,8 @@ def record_activations(env: gym.Env, policy_predict: Callable[[np.ndarray, bool]
 
 # ---- full per-step records -------------------------------------------------------------------------------
 ROLLOUT_KEYS = ("time", "qpos", "qvel", "ctrl", "act", "action", "reward", "reward_terms", "reference_qpos",
-                "foot_contact", "foot_force", "tracking_rms", "phase", "assist_force")
+                "foot_contact", "foot_force", "tracking_rms", "phase", "assist_force", "bandage_force",
+                "crutch_contact", "crutch_force")
 
 
 def video_recorder(model: mujoco.MjModel, width: int = 480, height: int = 360, muscles: bool = False):
@@ -283,6 +301,9 @@ def rollout(env: gym.Env, predict: Predict, episodes: int = 1, seed: int = 0,
     ``tracking_rms``    (T,)                ``info["tracking_error"]["joint_rms"]`` (rad; NaN if absent)
     ``phase``           (T,)                gait phase in [0, 1)
     ``assist_force``    (T,)                root-assist force / body weight (``info["root_assist"]``; 0 without)
+    ``bandage_force``   (T, B)              the exo's bandage tensions, N (``info["interaction_force"]``; exo only)
+    ``crutch_contact``  (T,)                whether the crutch's tip touches the floor (only a model with a crutch)
+    ``crutch_force``    (T,)                the floor's normal force on the crutch's tip, N
     ``return``          float               sum of ``reward``
     ``length``          int                 T
     ``terminated``      bool                ended by a fall or divergence (else truncated)
@@ -328,10 +349,18 @@ def rollout(env: gym.Env, predict: Predict, episodes: int = 1, seed: int = 0,
                 rows["tracking_rms"].append(float((info.get("tracking_error") or {}).get("joint_rms", np.nan)))
                 rows["phase"].append(float(info.get("phase", np.nan)))
                 rows["assist_force"].append(float((info.get("root_assist") or {}).get("force_bw", 0.0)))
+                rows["bandage_force"].append(np.asarray(list((info.get("interaction_force") or {}).values()), float))
+                crutch_touch, crutch_force = probe.crutch(data)
+                rows["crutch_contact"].append(crutch_touch)
+                rows["crutch_force"].append(crutch_force)
                 if frames is not None and len(rows["time"]) % render_every == 0:
                     frames.append(base.render() if recorder is None else recorder.frame(data))
                 done = term or trunc
             ep = {key: np.asarray(v) for key, v in rows.items()}
+            if probe.crutch_tip < 0:  # only a model with a crutch has its rows
+                del ep["crutch_contact"], ep["crutch_force"]
+            if ep["bandage_force"].ndim != 2 or ep["bandage_force"].shape[1] == 0:  # only the exo has bandages
+                del ep["bandage_force"]
             ep["reward_terms"] = {name: np.asarray(v) for name, v in terms.items()}
             ep.update({"return": float(np.sum(ep["reward"])), "length": len(ep["reward"]),
                        "terminated": bool(term), "seed": seed + k,
