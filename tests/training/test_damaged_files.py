@@ -215,3 +215,24 @@ def test_eval_refuses_a_damaged_config_by_name(stopped_run, tmp_path, fields, me
     assert main(["eval", str(run), "--episodes", "1", "--seed", "7", "--seconds", "0.1", "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert "Traceback" not in err and "config.json: " in err and message in err
+
+
+@pytest.mark.parametrize("damage, message", [
+    ("sampling", r"sampling_state.pkl is missing: .* would not continue the run exactly"),
+    ("replay_seq", r"state.json names no replay-buffer file \(replay_seq\)"),
+])
+def test_a_checkpoint_missing_what_an_exact_resume_needs_is_refused(stopped_run, tmp_path, damage, message):
+    import json
+
+    from mshuman.training import resume
+
+    run = _copy(stopped_run, tmp_path)
+    ckpt = run / "train" / "checkpoints" / "step_000000000056"
+    if damage == "sampling":
+        (ckpt / "sampling_state.pkl").unlink()
+    else:
+        state = json.loads((ckpt / "state.json").read_text())
+        del state["replay_seq"]
+        (ckpt / "state.json").write_text(json.dumps(state))
+    with pytest.raises(MshumanError, match=message):
+        resume(run, progress=False)

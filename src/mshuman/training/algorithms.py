@@ -137,10 +137,6 @@ class Timed:
         """Gradient steps taken since the stage began (SB3's ``_n_updates``)."""
         return int(self._n_updates)
 
-    def start_new_episodes(self) -> None:
-        """Make the next ``learn`` reset every env (SB3 resets when it holds no last observation)."""
-        self._last_obs = None
-
     def will_update(self) -> bool:
         """Whether SB3's loop runs ``train`` after the current rollout (learning started, updates on)."""
         return self.num_timesteps > self.learning_starts and self.gradient_steps != 0

@@ -436,11 +436,13 @@ def _kind_ok(value, kind: str) -> bool:
     return isinstance(value, {"bool": bool, "str": str, "list": list, "dict": dict}[kind])
 
 
-def read_run_file(path: Path) -> dict:
-    """A run's JSON file, each field :data:`SCHEMAS` lists of the right type and range; else one
-    :class:`MshumanError` naming the file and the field."""
+def read_run_file(path: Path):
+    """A run's JSON file, each field :data:`SCHEMAS` lists of the right type and range (a file it does not
+    list: any JSON object or list); else one :class:`MshumanError` naming the file and the field."""
+    if Path(path).name not in SCHEMAS:
+        return read_json(path)
     obj = read_json(path, dict)
-    required, optional = SCHEMAS.get(Path(path).name, ({}, {}))
+    required, optional = SCHEMAS[Path(path).name]
     for key, kind in {**required, **optional}.items():
         if key not in obj:
             if key in required:

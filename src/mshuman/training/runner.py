@@ -512,14 +512,12 @@ class _Trainer:
             replay_seq = cstate.get("replay_seq")
             if not self.algo.off_policy:
                 replay_seq = -1
-            elif replay_seq is None:  # a checkpoint of an earlier version: the whole buffer pickled by SB3
-                model.load_replay_buffer(str(ckpt / "replay_buffer.pkl"))
-                replay_seq = -1
+            elif replay_seq is None:
+                raise MshumanError(f"{ckpt / 'state.json'} names no replay-buffer file (replay_seq): the checkpoint "
+                                   "is damaged; restore it from a copy of the run, or retrain the stage")
             else:
                 run.replay_store(stage.name).load_into(model.replay_buffer, int(replay_seq))
-            if not restore_sampling_state(model, vec, ckpt):  # exact: as if never interrupted
-                model.set_random_seed(cfg.seed + 1000 * stage_index + 7919 * self.session)
-                model.start_new_episodes()  # an earlier checkpoint: new episodes in every env
+            restore_sampling_state(model, vec, ckpt)  # exact: as if never interrupted
             self.evals = cstate["evals"]
             self.timers = dict(cstate["timers"])
             self.wall_before, self.t_start = float(cstate["wall_time_s"]), time.perf_counter()

@@ -285,10 +285,10 @@ def save_sampling_state(model, vec, directory: Path) -> None:
         pickle.dump(state, f, protocol=pickle.HIGHEST_PROTOCOL)
 
 
-def restore_sampling_state(model, vec, directory: Path) -> bool:
+def restore_sampling_state(model, vec, directory: Path) -> None:
     """Put the generators and the training envs back as :func:`save_sampling_state` left them; the model's
-    ``_last_obs`` (saved in its zip) is the observation of those env states. False when the checkpoint has no
-    such file (an earlier version: the caller reseeds and the envs start new episodes)."""
+    ``_last_obs`` (saved in its zip) is the observation of those env states. A checkpoint without the file is
+    refused: without it a resume would not continue the interrupted run exactly."""
     import random
 
     import numpy as np
@@ -296,7 +296,9 @@ def restore_sampling_state(model, vec, directory: Path) -> bool:
 
     path = directory / SAMPLING_STATE_FILE
     if not path.is_file():
-        return False
+        raise MshumanError(f"{path} is missing: the generators' and the envs' state, without which the resume "
+                           "would not continue the run exactly; restore it from a copy of the run, or retrain the "
+                           "stage")
     try:
         with open(path, "rb") as f:
             state = pickle.load(f)
@@ -320,4 +322,3 @@ def restore_sampling_state(model, vec, directory: Path) -> bool:
     np.random.set_state(state["numpy"])
     random.setstate(state["random"])
     model.action_space.np_random.bit_generator.state = state["action_space"]
-    return True
