@@ -169,6 +169,7 @@ class WorkerVecEnv(VecEnv):
         self.closed = False
         self.while_stepping: Callable[[], None] | None = None  # run in step_wait before the results are read
         self.failed: set[int] = set()  # workers that cannot answer (close ends them)
+        self._asked: set[int] = set()  # workers sent a command whose answer has not been read
         self._send(0, ("get_spaces", None))
         observation_space, action_space = self._recv(0)
         super().__init__(n_envs, observation_space, action_space)
@@ -228,6 +229,7 @@ class WorkerVecEnv(VecEnv):
                 raise WorkerFailed(f"worker process {w} (pid {process.pid}) has not answered for {now - start:.0f} s")
             else:
                 stopped_since = None
+        self._asked.discard(w)
         if isinstance(answer, _Failure):
             self.failed.add(w)
             raise WorkerFailed(f"worker process {w} (pid {process.pid}) failed: {answer.message}")
@@ -238,6 +240,7 @@ class WorkerVecEnv(VecEnv):
     def _send(self, w: int, message) -> None:
         try:
             self.remotes[w].send(message)
+            self._asked.add(w)
         except OSError:  # the pipe is broken: the worker is gone
             self.processes[w].join(1.0)
             raise self._dead(w) from None
@@ -257,7 +260,7 @@ class WorkerVecEnv(VecEnv):
             if w in self.failed or not process.is_alive():
                 continue
             try:
-                if self.waiting:
+                if w in self._asked:  # an answer still on its way (a step another worker's failure cut short)
                     self._recv(w)
                 remote.send(("close", None))
             except (WorkerFailed, OSError):
