@@ -121,6 +121,7 @@ def test_a_second_ctrl_c_during_the_checkpoint_write_waits_for_it(tmp_path, monk
     assert resume(run, progress=False)["env_steps"] == 96 + 96
 
 
+@pytest.mark.slow  # 20 s: two runs with worker processes
 def test_a_dead_worker_stops_the_run_with_one_line_and_it_resumes(tmp_path, monkeypatch, capsys):
     """A worker process killed mid-stage: one line naming it, the last checkpoint and the resume command."""
     import os
