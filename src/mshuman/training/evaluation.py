@@ -258,8 +258,8 @@ def record_activations(env: gym.Env, policy_predict: Callable[[np.ndarray, bool]
 
 # ---- full per-step records -------------------------------------------------------------------------------
 ROLLOUT_KEYS = ("time", "qpos", "qvel", "ctrl", "act", "action", "reward", "reward_terms", "reference_qpos",
-                "foot_contact", "foot_force", "tracking_rms", "phase", "assist_force", "bandage_force",
-                "crutch_contact", "crutch_force")
+                "foot_contact", "foot_force", "tracking_rms", "phase", "assist_force")
+DEVICE_KEYS = ("bandage_force", "crutch_contact", "crutch_force")  # the exo's and the crutch's, where the task has them
 
 
 def video_recorder(model: mujoco.MjModel, width: int = 480, height: int = 360, muscles: bool = False):
@@ -325,7 +325,7 @@ def rollout(env: gym.Env, predict: Predict, episodes: int = 1, seed: int = 0,
     try:
         for k in range(episodes):
             obs, info = env.reset(seed=seed + k)
-            rows: dict[str, list] = {key: [] for key in ROLLOUT_KEYS if key != "reward_terms"}
+            rows: dict[str, list] = {key: [] for key in ROLLOUT_KEYS + DEVICE_KEYS if key != "reward_terms"}
             terms: dict[str, list] = {}
             done, term = False, False
             while not done:
