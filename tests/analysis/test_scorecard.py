@@ -131,3 +131,24 @@ def test_the_exo_and_prosthesis_figures_of_the_card():
     c.crutch_contact = np.array([True, False, False, True])
     crutch = device_rows([c])["crutch"]
     assert crutch == {"on_floor_fraction": 0.5, "on_floor_in_prosthetic_stance": 0.5, "prosthetic_stance_fraction": 0.5}
+
+
+def test_episodes_record_the_bandages_on_the_exo_and_the_crutch_on_the_prosthesis(ms_human_dir):
+    import gymnasium as gym
+
+    import mshuman  # noqa: F401
+    from mshuman.training.evaluation import DEVICE_KEYS, rollout
+
+    for task, present in (("mshuman/ExoWalk-v0", {"bandage_force"}), ("mshuman/ProstheticWalk-v0",
+                                                                       {"crutch_contact", "crutch_force"}),
+                          ("mshuman/Walk-v0", set())):
+        env = gym.make(task, model="ms-human-700-locomotion", model_dir=str(ms_human_dir))
+        ep = rollout(env, lambda o: np.zeros(env.action_space.shape), episodes=1, seed=3)[0]
+        assert set(DEVICE_KEYS) & set(ep) == present, task
+        if "bandage_force" in present:
+            assert ep["bandage_force"].shape == (ep["length"], len(env.unwrapped.bandage_names))
+            assert np.all(np.isfinite(ep["bandage_force"])) and np.abs(ep["bandage_force"]).max() > 0
+        if "crutch_contact" in present:
+            touch, force = ep["crutch_contact"], ep["crutch_force"]
+            assert touch.dtype == bool and np.all(force[~touch] == 0.0) and np.all(force[touch] > 0.0)
+        env.close()
