@@ -11,7 +11,7 @@ POLICIES = Path(__file__).resolve().parents[2] / "policies"
 # the factor each policy has over the passive body on the run's first evaluation episodes (measured: legs 4.5x
 # and more, full body 2.5x; README "Results")
 @pytest.mark.parametrize(("name", "factor"), [("legs-walk-tsht", 3.0), ("legs-walk-tsht-long", 20.0),
-                                              ("full-walk-tsht", 2.0)])
+                                              ("legs-walk-tsht-track", 20.0), ("full-walk-tsht", 2.0)])
 def test_a_committed_policy_beats_passive_and_random_on_the_same_episodes(name, factor, ms_human_dir, monkeypatch):
     from mshuman.training.evaluation import (evaluate_baselines, evaluate_episodes, evaluation_seed, load_policy,
                                              task_of)
@@ -58,7 +58,7 @@ def test_the_demo_films_the_committed_walking_policy_of_its_model(ms_human_dir, 
 
     monkeypatch.setenv("MSHUMAN_HOME", str(ms_human_dir))
     walking = walking_policy("ms-human-700-locomotion", tmp_path / "walking.mp4", 0.2, can_render=False)
-    assert walking["policy"].endswith("policies/legs-walk-tsht-long") and walking["video"] is None
+    assert walking["policy"].endswith("policies/legs-walk-tsht-track") and walking["video"] is None
     assert walking["fall_only"]["episodes"] == 10 and walking["fall_only"]["upright_s_mean"] > 5.0  # its card
     note = walking_policy("myofullbody", tmp_path / "w.mp4", 0.2, can_render=False)["note"]
-    assert "no committed policy walks on myofullbody" in note and "mshuman eval policies/legs-walk-tsht-long" in note
+    assert "no committed policy walks on myofullbody" in note and "mshuman eval policies/legs-walk-tsht-track" in note

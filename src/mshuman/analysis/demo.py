@@ -22,7 +22,7 @@ DEMO_JOINTS = ("hip_flexion", "knee_angle", "ankle_angle")
 DEMO_MODEL = "ms-human-700-locomotion"  # the demo's model when no model is named and its files are found
 DEMO_CARD_SECONDS = 10.0  # the fall-test-only episodes of the demo's score card, s
 # model -> the committed policy that walks on it (policies/<name>, with the score card it was committed with)
-WALKING_POLICIES = {"ms-human-700-locomotion": "legs-walk-tsht-long"}
+WALKING_POLICIES = {"ms-human-700-locomotion": "legs-walk-tsht-track"}
 CARD_FILE = "scorecard.json"  # `mshuman eval POLICY --episodes 10 --seed 7 --json`, beside a committed policy
 
 
