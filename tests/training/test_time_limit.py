@@ -151,3 +151,19 @@ def test_a_dead_worker_stops_the_run_with_one_line_and_it_resumes(tmp_path, monk
     monkeypatch.undo()
     done = resume(run, progress=False)
     assert done["complete"] is True and done["env_steps"] == 96 + 96
+
+
+def test_a_ctrl_c_outside_a_stage_says_what_was_kept_in_one_line(tmp_path, monkeypatch, capsys):
+    """Ctrl-C while recording (between the stages): Interrupted with one line on what a resume continues."""
+    from mshuman.errors import Interrupted
+    from mshuman.training.runner import _Trainer
+
+    def interrupted(self):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(_Trainer, "record", interrupted)
+    run = tmp_path / "run"
+    with pytest.raises(Interrupted, match=r"interrupted \(Ctrl-C\): stopped at once; the train stage has no checkpoint "
+                                          r"yet \(a resume starts it again\); continue with: mshuman train --resume"):
+        train(tiny_config("walk", "tsht"), run, progress=False)
+    assert "stopped at once" in (run / "train.log").read_text()
