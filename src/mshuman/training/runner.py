@@ -163,6 +163,14 @@ def _graceful_interrupt(stop: StopCallback, say):
             "since the last checkpoint)")
         signal.signal(signal.SIGINT, signal.default_int_handler)
 
+    with _signals_to(handler):
+        yield
+
+
+@contextlib.contextmanager
+def _signals_to(handler):
+    """SIGINT and SIGTERM go to ``handler`` inside the block, and back to their handlers after it (outside the
+    main thread, where Python cannot set handlers, nothing changes)."""
     try:
         previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     except ValueError:  # not the main thread
@@ -188,19 +196,11 @@ def _finish_write(say, stopping=lambda: False):
         held.append(signum)
         say("signal received during a checkpoint write: stopping once it is written")
 
-    try:
-        previous = {s: signal.signal(s, hold) for s in (signal.SIGINT, signal.SIGTERM)}
-    except ValueError:  # not the main thread
+    with _signals_to(hold):
         yield
-        return
-    try:
-        yield
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
-        if not stopping():
-            for signum in dict.fromkeys(held):
-                signal.raise_signal(signum)
+    if not stopping():  # the handlers in place again: a held signal goes to them
+        for signum in dict.fromkeys(held):
+            signal.raise_signal(signum)
 
 
 def _check_disk(config: TrainConfig, path: Path | str, what: str) -> None:
