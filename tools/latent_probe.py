@@ -7,7 +7,10 @@ evaluation episodes (deterministic, the run's task settings):
 3. with ``handover.mode = relabel-bc``: the second stage's actor cloned from the recording
    (:func:`mshuman.training.handover.hand_over`), before any SAC update.
 
-    python tools/latent_probe.py RUN [--episodes 5]
+    python tools/latent_probe.py RUN [--episodes 5] [--refit pca-ica:50:excitation ...]
+
+``--refit KIND:DIM:SIGNAL`` also fits other latents on the run's recording (in memory, the run is not changed)
+and evaluates 2 through each: which latent could carry the first stage's policy into the second stage.
 
 RUN must have finished its record and fit steps (its ``activations.npz`` and the second stage's saved
 representation); 3 needs a recording made with handover.mode relabel or relabel-bc.
@@ -26,11 +29,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run")
     ap.add_argument("--episodes", type=int, default=5)
+    ap.add_argument("--refit", action="append", default=[], metavar="KIND:DIM:SIGNAL",
+                    help="also a latent of KIND (pca-ica|autoencoder), DIM codes, fitted on SIGNAL "
+                         "(activation|excitation) of the recording")
     args = ap.parse_args()
 
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from mshuman.actions import load_representation
+    from mshuman.actions.latent import LatentActions, fit_latent
     from mshuman.io import read_npz
     from mshuman.training.algorithms import algorithm
     from mshuman.training.config import TrainConfig
@@ -52,14 +59,31 @@ def main() -> None:
     def act(o):
         return first.predict(normalize(o), deterministic=True)[0]
 
-    def through_latent(o):
-        u = first_rep.decode(np.asarray(act(o), float).reshape(1, -1))
-        return second.encode(u)[0]
+    def through(space):
+        def predict(o):
+            u = first_rep.decode(np.asarray(act(o), float).reshape(1, -1))
+            return space.encode(u)[0]
+        return predict
 
+    probes = [("first_stage", first_rep, act), ("through_latent", second, through(second))]
+    with np.load(run / "activations.npz") as f:
+        recorded = {k: f[k][f["kept"][f["episode"]]] for k in ("activation", "excitation")}
+    for spec in args.refit:
+        kind, dim, signal = spec.split(":")
+        latent = fit_latent(recorded[signal], kind, int(dim), seed=cfg.seed)
+        space = LatentActions(acquire_task(cfg), latent)
+        u = recorded["excitation"]
+        codes = latent.encode(u)
+        probes.append((f"through_{kind}_{dim}_{signal}", space, through(space)))
+        out_fit = {"held_out": latent.metrics, "codes_outside_box": float(np.mean(np.abs(codes) > 1.0)),
+                   "excitation_rms_error": float(np.sqrt(np.mean((space.decode(np.clip(codes, -1, 1)) - u) ** 2)))}
+        probes[-1] = probes[-1] + (out_fit,)
     out = {"run": str(run), "seeds": [seed, seed + args.episodes - 1]}
-    for name, env, predict in (("first_stage", first_rep, act), ("through_latent", second, through_latent)):
+    for name, env, predict, *fit in probes:
         res = evaluate_episodes(env, predict, args.episodes, seed=seed)
         out[name] = {"return_mean": res["return_mean"], "lengths": [int(n) for n in res["lengths"]]}
+        if fit:
+            out[name]["fit"] = fit[0]
     if cfg.handover.mode == "relabel-bc":
         vec = DummyVecEnv([lambda: load_representation(acquire_task(cfg), str(run / second_stage / "representation"))])
         vec = wrap_normalizer(vec, cfg, run / first_stage)

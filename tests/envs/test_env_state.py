@@ -61,47 +61,36 @@ def test_reset_is_mj_resetData_for_every_step_after_it(fixture, request):
     assert int(env.data.warning.number.sum()) == 0
 
 
-@pytest.mark.parametrize("fixture, steps", [("walk_ms", 150), ("pro_myo", 70)])
-def test_the_compiled_step_is_the_step_through_the_bindings(fixture, steps, request):
-    """``compiled_step`` (the clip, mj_step and the readout in one compiled call) against the same step part by
-    part: the same observations, rewards, ends and info, across the reference table's 64-row evaluations and
-    an episode start."""
-    import copy
+@pytest.mark.parametrize("fixture", ["walk_ms", "exo_myo", "pro_myo", "harness_myo"])
+def test_every_task_steps_on_one_path(fixture, request, monkeypatch):
+    """Walk, the exoskeleton (its PID before the physics), the prosthesis (its task observation) and the root
+    harness all step through MuscleEnv's physics and its one compiled readout."""
+    from mshuman.envs.base import MuscleEnv
 
-    env = request.getfixturevalue(fixture).unwrapped
-    if not env.compiled_step:
-        pytest.skip("mj_step's address is not known here")
-    term = copy.deepcopy(env.config.termination)
-    env.config.termination.max_tracking_rms, env.config.termination.fall_height_fraction = 1e9, 0.0
-    rng = np.random.default_rng(2)
-    actions = rng.random((steps, env.action_space.shape[0])) * 0.3  # float64, one step as a list of floats
+    env = request.getfixturevalue(fixture)
+    calls = {"physics": 0, "readout": 0}
 
-    def run(compiled: bool):
-        env.compiled_step = compiled
-        out = [env.reset(seed=4, options={"phase": 0.9})]
-        for k, a in enumerate(actions):
-            out.append(env.step(a.tolist() if k == 65 else a))
-        return out
+    def count(name, method):
+        def wrapped(self):
+            calls[name] += 1
+            return method(self)
+        return wrapped
 
-    try:
-        by_parts, compiled = run(False), run(True)
-    finally:
-        env.compiled_step = True
-        env.config.termination = term
-    assert sum(1 for *_, info in by_parts[1:] if info["diverged"]) == 0
-    for (o1, *rest1), (o2, *rest2) in zip(by_parts, compiled):
-        assert np.array_equal(o1, o2) and rest1 == rest2
+    monkeypatch.setattr(MuscleEnv, "_physics", count("physics", MuscleEnv._physics))
+    monkeypatch.setattr(MuscleEnv, "_read_state", count("readout", MuscleEnv._read_state))
+    env.reset(seed=3)
+    for _ in range(3):
+        env.step(np.full(env.action_space.shape, 0.1))
+    assert calls == {"physics": 3, "readout": 3}
 
 
-def test_which_tasks_step_in_one_compiled_call(walk_ms, exo_myo):
-    from mshuman.envs.kernels import I_MJ_STEP
-
-    assert walk_ms.unwrapped.compiled_step or walk_ms.unwrapped._ints[I_MJ_STEP] == 0
-    assert not exo_myo.unwrapped.compiled_step  # its PID runs before the physics, in Python
+@pytest.fixture
+def harness_myo():
     import gymnasium as gym
 
-    env = gym.make("mshuman/Walk-v0", model="myofullbody", compiled_step=False)  # the explicit choice holds
-    assert env.unwrapped.config.compiled_step is False and env.unwrapped.compiled_step is False
+    env = gym.make("mshuman/Walk-v0", model="myofullbody", assist={"strength": 1.0})
+    assert env.unwrapped.assist.enabled
+    yield env
     env.close()
 
 

@@ -165,22 +165,30 @@ def test_index_array():
     assert index_array(np.array([4, 1])).dtype == np.int64
 
 
-def test_pack_step_lays_out_every_part_at_its_slots():
+def test_pack_step_names_every_part(walk_myo):
     from mshuman.envs import kernels as K
 
     ints = {name: i + 1 for i, name in enumerate(K.INT_SCALARS)}
     int_arrays = {name: np.arange(i + 1) * 10 + i for i, name in enumerate(K.INT_ARRAYS)}
     floats = {name: 0.5 + i for i, name in enumerate(K.FLOAT_SCALARS)}
     float_arrays = {name: np.linspace(0, 1, i + 2) for i, name in enumerate(K.FLOAT_ARRAYS)}
-    packed_ints, packed_floats = K.pack_step(ints, int_arrays, floats, float_arrays)
-    assert packed_ints.dtype == np.int64 and packed_floats.dtype == np.float64
-    assert [packed_ints[getattr(K, "I_" + n.upper().replace("ACTUATOR_", ""))] for n in K.INT_SCALARS] == \
-        list(ints.values())
-    for k, name in enumerate(K.INT_ARRAYS):
-        np.testing.assert_array_equal(K._int_array(packed_ints, K.A_TRACKED_Q + 2 * k), int_arrays[name])
-    assert packed_floats[K.F_N_CONCERNED] == floats["n_concerned"] and packed_floats[K.F_ROOT_INV] == 0.5
-    for k, name in enumerate(K.FLOAT_ARRAYS):
-        np.testing.assert_array_equal(K._float_array(packed_floats, K.B_Q_OFFSET + 2 * k), float_arrays[name])
+    mem, layout, packed_ints, packed_floats = K.pack_step(walk_myo.unwrapped.data, ints, floats, int_arrays,
+                                                          float_arrays)
+    assert packed_ints.dtype == np.int64 and packed_floats.dtype == np.float64 and layout.dtype == K.STEP_LAYOUT
+    rec = layout[0]
+    assert [int(rec[n]) for n in K.INT_SCALARS] == list(ints.values())
+    assert [float(rec[n]) for n in K.FLOAT_SCALARS] == list(floats.values())
+    for name in K.INT_ARRAYS:
+        np.testing.assert_array_equal(packed_ints[slice(*rec[name])], int_arrays[name])
+    for name in K.FLOAT_ARRAYS:
+        np.testing.assert_array_equal(packed_floats[slice(*rec[name])], float_arrays[name])
+    qvel = walk_myo.unwrapped.data.qvel
+    saved = qvel.copy()
+    qvel[:] = np.arange(qvel.size)  # the view reads MjData's own memory
+    try:
+        assert np.array_equal(mem[rec["qvel_at"]:rec["qvel_at"] + qvel.size], np.arange(qvel.size))
+    finally:
+        qvel[:] = saved
 
 
 def test_mjdata_view_reads_mjdatas_own_fields(walk_myo):
@@ -210,8 +218,9 @@ def test_step_readout_is_after_physics_then_task_cores_summary_and_fall_test(fix
     tq, tv, phase = table[row + 1, :u.model.nq], table[row + 1, u.model.nq:-1], table[row, -1]
     counts = np.zeros(3, np.int32)
     obs = np.empty(norm.size, np.float32)
-    out = step_readout(u._mem, u._ints, u._consts, counts, table, norm.buffer, obs, 0, row)
-    diverged, bad, fell, clipped, got_phase = out[:5]
+    out = step_readout(u._mem, u._layout, u._ints, u._floats, counts, table, norm.buffer, obs, 0, row)
+    diverged, bad, fell, clipped, got_phase = (out.diverged, out.bad_warnings, out.fell, out.clipped_observations,
+                                               out.phase)
     angle = 2 * math.pi * phase
     expected = after_physics(counts, 0, u._max_qvel_sq, d.qacc, L.tracked_q, L.tracked_v, L.concerned_q,
                              L.root_quat, table[row, :u.model.nq], table[row, u.model.nq:-1], np.empty(norm.size),
@@ -221,49 +230,48 @@ def test_step_readout_is_after_physics_then_task_cores_summary_and_fall_test(fix
     pos, vel, con, jmax, offset = expected[2:7]
     errors = summary_errors(pos, vel, con, d.qpos[L.root_vertical], table[row, L.root_vertical], L)
     errors.update(joint_max=jmax, root_offset=offset)
-    assert dict(zip(ERROR_KEYS, out[5:])) == pytest.approx(errors, rel=1e-15)
+    assert set(ERROR_KEYS) == set(errors)
+    assert out.errors._asdict() == pytest.approx(errors, rel=1e-15)
     assert fell == bool(fell_test(errors, u.config.termination))
     filled, _ = norm.fill(d, phase, tq, tv)
     np.testing.assert_array_equal(obs, filled)  # float32, bit for bit the observation map's
-    from mshuman.envs.kernels import F_FALL_FRACTION, F_MAX_RMS
-
-    saved = u._consts[F_MAX_RMS]
-    u._consts[F_MAX_RMS] = 0.5 * errors["joint_rms"]  # the fall test reads the packed threshold
+    layout = u._layout[0]
+    saved = float(layout["max_rms"])
+    layout["max_rms"] = 0.5 * errors["joint_rms"]  # the fall test reads the layout's threshold
     try:
-        assert step_readout(u._mem, u._ints, u._consts, counts, table, norm.buffer, obs, 0, row)[2] is True
+        assert step_readout(u._mem, u._layout, u._ints, u._floats, counts, table, norm.buffer, obs, 0, row).fell
     finally:
-        u._consts[F_MAX_RMS] = saved
-    assert u._consts[F_FALL_FRACTION] == u.config.termination.fall_height_fraction
+        layout["max_rms"] = saved
+    assert layout["fall_fraction"] == u.config.termination.fall_height_fraction
     counts[0] = 1  # a bad-state warning: diverged, zero errors, fell False
-    out = step_readout(u._mem, u._ints, u._consts, counts, table, norm.buffer, obs, 0, row)
-    assert out[:3] == (True, 1, False) and out[5:] == (0.0,) * 10
+    out = step_readout(u._mem, u._layout, u._ints, u._floats, counts, table, norm.buffer, obs, 0, row)
+    assert (out.diverged, out.bad_warnings, out.fell) == (True, 1, False) and set(out.errors) == {0.0}
 
 
-def test_step_physics_is_clip_mj_step_and_readout(walk_ms):
-    from mshuman.envs.kernels import I_MJ_STEP, step_physics, step_readout
-
+def test_the_layout_names_where_each_packed_array_lies(walk_ms):
+    """pack_step's record: each index array and constant array read back from the packed arrays by its name."""
     u = walk_ms.unwrapped
-    if not u._ints[I_MJ_STEP]:  # the library was not found on this platform
-        pytest.skip("mj_step's address is not known here")
-    walk_ms.reset(seed=7)
-    rng = np.random.default_rng(7)
-    a = rng.uniform(-0.2, 1.2, u.n_muscles).astype(np.float32)
-    spec = mujoco.mjtState.mjSTATE_INTEGRATION  # the warm start included
-    start = np.empty(mujoco.mj_stateSize(u.model, spec))
-    mujoco.mj_getState(u.model, u.data, start, spec)
-    norm, counts = u.obs_normaliser, np.zeros(3, np.int32)
-    obs = np.empty(norm.size, np.float32)
-    changed, first_nan, out = step_physics(a, u._mem, u._ints, u._consts, counts, u._table, norm.buffer, obs, 0, 1)
-    after = u.data.qpos.copy()
-    assert (changed, first_nan) == (int(np.count_nonzero((a < 0) | (a > 1))), -1) and changed > 0
-    mujoco.mj_setState(u.model, u.data, start, spec)  # the same step through the bindings
-    u.data.ctrl[u.muscle_ids] = np.clip(a, 0, 1)
-    mujoco.mj_step(u.model, u.data, nstep=u.frame_skip)
-    assert np.array_equal(after, u.data.qpos)
-    obs2 = np.empty(norm.size, np.float32)
-    assert step_readout(u._mem, u._ints, u._consts, counts, u._table, norm.buffer, obs2, 0, 1) == out
-    assert np.array_equal(obs, obs2)
-    a[4] = np.nan  # nothing written, nothing stepped
-    ctrl, qpos = u.data.ctrl.copy(), u.data.qpos.copy()
-    changed, first_nan, out = step_physics(a, u._mem, u._ints, u._consts, counts, u._table, norm.buffer, obs, 0, 1)
-    assert first_nan == 4 and np.array_equal(ctrl, u.data.ctrl) and np.array_equal(qpos, u.data.qpos)
+    rec, L, ob = u._layout[0], u.tracking_layout, u.obs_normaliser.map
+    for name, expected in (("tracked_q", L.tracked_q), ("concerned_q", L.concerned_q),
+                           ("qpos_columns", ob.qpos_columns)):
+        start, stop = rec[name]
+        assert np.array_equal(u._ints[start:stop], expected)
+    start, stop = rec["v_inv"]
+    assert np.array_equal(u._floats[start:stop], ob.v_inv)
+    assert (rec["nq"], rec["nu"], rec["root_vertical"]) == (u.model.nq, u.model.nu, L.root_vertical)
+
+
+def test_an_engine_error_raises_instead_of_ending_the_process(walk_myo):
+    """A MuJoCo engine error (here: an integrator MuJoCo does not know) comes back as one MshumanError."""
+    from mshuman.errors import MshumanError
+
+    u = walk_myo.unwrapped
+    walk_myo.reset(seed=1)
+    saved = int(u.model.opt.integrator)
+    u.model.opt.integrator = 99
+    try:
+        with pytest.raises(MshumanError, match="MuJoCo's engine stopped"):
+            walk_myo.step(np.zeros(u.n_muscles))
+    finally:
+        u.model.opt.integrator = saved
+    walk_myo.reset(seed=1)

@@ -1,4 +1,4 @@
-"""compare --backend ray: each run a Ray task with its CPU/GPU request, gathered into the same table and curves."""
+"""compare --executor ray: each run a Ray task with its CPU/GPU request, gathered into the same table and curves."""
 
 import csv
 import json
@@ -30,7 +30,7 @@ def test_a_request_a_local_instance_cannot_hold_is_refused(tmp_path):
     if ray.is_initialized():
         pytest.skip("needs compare to start its own Ray instance")
     with pytest.raises(MshumanError, match="asks for 64 GPU"):
-        run_grid(["walk"], ["e2e"], [0], tmp_path / "cmp", overrides=TINY, backend="ray", num_gpus=64, jobs=1,
+        run_grid(["walk"], ["e2e"], [0], tmp_path / "cmp", overrides=TINY, executor="ray", num_gpus=64, jobs=1,
                  progress=False)
     assert not ray.is_initialized()  # compare shut its instance down
 
@@ -41,7 +41,7 @@ def test_ray_grid_writes_the_same_table_and_curves(local_ray, tmp_path, monkeypa
     out = tmp_path / "cmp"
     model = best_model()
     args = ["compare", "--tasks", "walk", "--methods", "tsht,e2e", "--seeds", "1", "--preset", "quick",
-            "--backend", "ray", "--num-cpus", "1", "--out", str(out), "--model", model["model"]]
+            "--executor", "ray", "--num-cpus", "1", "--out", str(out), "--model", model["model"]]
     args += ["--model-dir", model["model_dir"]] if "model_dir" in model else []
     for k, v in TINY.items():
         args += ["--set", f"{k}={json.dumps(v)}"]
@@ -61,7 +61,7 @@ def test_ray_grid_writes_the_same_table_and_curves(local_ray, tmp_path, monkeypa
         assert float(r["max_return_mean"]) == pytest.approx(metrics["max_eval_return"], rel=1e-6)
     assert (out / "learning_curves.png").stat().st_size > 5000
     grid = json.loads((out / "grid.json").read_text())
-    assert grid["backend"] == "ray" and {s["status"] for s in grid["runs"].values()} == {"complete"}
+    assert grid["executor"] == "ray" and {s["status"] for s in grid["runs"].values()} == {"complete"}
     assert local_ray.available_resources().get("CPU") == 2.0  # every task gave its CPU back
 
 
@@ -77,10 +77,10 @@ def test_resources_follow_the_run_config():
         run_resources(cfg, num_cpus=0)
 
 
-def test_ray_options_need_the_ray_backend_and_ray(tmp_path, monkeypatch):
-    with pytest.raises(MshumanError, match="--backend ray"):
+def test_ray_options_need_the_ray_executor_and_ray(tmp_path, monkeypatch):
+    with pytest.raises(MshumanError, match="--executor ray"):
         run_grid(["walk"], ["e2e"], [0], tmp_path / "a", address="auto")
     monkeypatch.setitem(sys.modules, "ray", None)  # as if Ray were not installed
     with pytest.raises(MshumanError, match=r'pip install "mshuman\[ray\]"'):
-        run_grid(["walk"], ["e2e"], [0], tmp_path / "b", backend="ray")
+        run_grid(["walk"], ["e2e"], [0], tmp_path / "b", executor="ray")
     assert not (tmp_path / "b").exists()

@@ -19,7 +19,7 @@ from mshuman.actions.base import action_from_excitation, excitation_from_action 
 from mshuman.actions.latent import fit_latent  # noqa: E402
 from mshuman.errors import MshumanError  # noqa: E402
 from mshuman.training.handover import (  # noqa: E402
-    clone_actor, fill_replay_buffer, recorded_transitions, relabel)
+    clone_actor, fill_replay_buffer, recorded_transitions, relabel, warm_up_critic)
 
 
 def _excitations(n_frames=400, n=15, rank=4, seed=0):
@@ -149,6 +149,42 @@ def test_the_cloned_actor_reproduces_the_relabelled_actions():
     assert out["action_mae_after"] < 0.1
 
 
+def test_the_critic_warm_up_fits_the_soft_td_targets_and_leaves_the_actor():
+    """On a buffer of one-step episodes (every transition done) the soft TD target is the reward alone: the
+    warmed-up critic predicts it; the actor and the entropy coefficient are not changed."""
+    import torch
+    from stable_baselines3 import SAC
+
+    class OneStep(gym.Env):
+        observation_space = gym.spaces.Box(-1, 1, (3,), np.float32)
+        action_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+
+        def reset(self, *, seed=None, options=None):
+            return np.zeros(3, np.float32), {}
+
+        def step(self, action):
+            return np.zeros(3, np.float32), 0.0, True, False, {}
+
+    torch.manual_seed(0)
+    model = SAC("MlpPolicy", OneStep(), policy_kwargs={"net_arch": [64, 64]}, seed=0, device="cpu",
+                learning_rate=3e-3, buffer_size=1024)
+    rng = np.random.default_rng(1)
+    obs = rng.uniform(-1, 1, (512, 3)).astype(np.float32)
+    act = rng.uniform(-1, 1, (512, 2)).astype(np.float32)
+    reward = (obs[:, 0] + act[:, 1]).astype(np.float32)
+    tr = {"obs": obs, "next_obs": obs, "reward": reward, "done": np.ones(512, bool), "timeout": np.zeros(512, bool)}
+    fill_replay_buffer(model.replay_buffer, tr, act)
+    actor_before = [p.detach().clone() for p in model.actor.parameters()]
+    alpha_before = float(model.log_ent_coef.detach())
+    out = warm_up_critic(model, 600, 128)
+    assert out["critic_loss_last"] < 0.1 * out["critic_loss_first"]
+    with torch.no_grad():
+        q1, q2 = model.critic(torch.as_tensor(obs), torch.as_tensor(act))
+    assert float(torch.mean(torch.abs(q1[:, 0] - torch.as_tensor(reward)))) < 0.15
+    assert all(torch.equal(a, b) for a, b in zip(actor_before, model.actor.parameters()))
+    assert float(model.log_ent_coef.detach()) == alpha_before
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["relabel", "relabel-bc"])
 def test_a_tsht_run_whose_second_stage_starts_from_the_recording(tmp_path, mode):
@@ -159,7 +195,9 @@ def test_a_tsht_run_whose_second_stage_starts_from_the_recording(tmp_path, mode)
     from mshuman.training import train
 
     run = tmp_path / "run"
-    metrics = train(tiny_config("walk", "tsht", **{"handover.mode": mode}), run, progress=False)
+    warmup = 10 if mode == "relabel-bc" else 0
+    metrics = train(tiny_config("walk", "tsht", **{"handover.mode": mode, "handover.critic_warmup": warmup}), run,
+                    progress=False)
     assert metrics["complete"]
     progress = json.loads((run / "progress.json").read_text())
     info = progress["handover"]["train"]
@@ -169,4 +207,5 @@ def test_a_tsht_run_whose_second_stage_starts_from_the_recording(tmp_path, mode)
     assert ("nll_after" in info) == (mode == "relabel-bc")
     if mode == "relabel-bc":
         assert info["nll_after"] < info["nll_before"]
+    assert ("critic_loss_last" in info) == (warmup > 0)
     assert "starts from the first stage's recording" in (run / "train.log").read_text()

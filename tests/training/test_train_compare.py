@@ -160,3 +160,22 @@ def test_a_grid_run_stops_at_the_grids_time_limit_and_the_same_call_continues_it
     done = _worker(cfg, str(run))
     assert done["status"] == "complete"
     assert json.loads((run / "metrics.json").read_text())["env_steps"] == 192
+
+
+@pytest.mark.slow
+def test_sar_ours_starts_from_tshts_finished_first_stage(tmp_path):
+    """SAR-Ours' first stage is TSHT's (the same SAC on the synergies, seed and settings): the grid branches the
+    TSHT run's first stage instead of training it again, and the table's first-stage bests agree."""
+    from mshuman.training.compare import run_grid
+
+    out = tmp_path / "cmp"
+    result = run_grid(["walk"], ["tsht", "sar-ours"], [0], out, overrides={**TINY, **best_model()}, jobs=1,
+                      progress=False)
+    assert not result["failed"]
+    tsht, ours = out / "runs" / "walk-tsht-seed0", out / "runs" / "walk-sar-ours-seed0"
+    progress = json.loads((ours / "progress.json").read_text())
+    assert progress["branched_from"]["run"] == str(tsht.resolve())
+    first = [r for r in json.loads((tsht / "eval.json").read_text()) if r["stage"] == "collect"]
+    assert [r for r in json.loads((ours / "eval.json").read_text()) if r["stage"] == "collect"] == first
+    assert json.loads((ours / "config.json").read_text())["method"] == "sar-ours"
+    assert json.loads((ours / "metrics.json").read_text())["complete"]

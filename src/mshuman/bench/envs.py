@@ -72,14 +72,12 @@ class EnvRunner:
         """Share of step time in physics (``mujoco.mj_step``), the env's named parts and the wrappers.
 
         Timers wrap ``mujoco.mj_step`` and the env's ``STEP_PHASES`` (:class:`mshuman.envs.base.MuscleEnv`); their overhead is included
-        in this measurement only. The env steps part by part here (``compiled_step`` off: the compiled step has
-        no parts to time), so the shares are those of that path.
+        in this measurement only.
         """
         base = self.base
         # every part is reported, 0 when the window called it not once (the reference is queried at episode
         # starts and every 64 steps: a few slow steps may hold neither)
         totals: dict[str, float] = {"physics": 0.0, **{key: 0.0 for _, _, key in base.STEP_PHASES}}
-        compiled, base.compiled_step = base.compiled_step, False
         with _timed(mujoco, "mj_step", totals, "physics"):
             stack = [_timed(getattr(base, path) if path else base, m, totals, key) for path, m, key in base.STEP_PHASES]
             for cm in stack:
@@ -97,7 +95,6 @@ class EnvRunner:
             finally:
                 for cm in reversed(stack):
                     cm.__exit__(None, None, None)
-                base.compiled_step = compiled
         per_step = {k: v / nb for k, v in totals.items()}
         per_step["wrappers"] = max(0.0, t_outer - t_inner["t"]) / max(nw, 1)
         step_time = total / nb

@@ -1,4 +1,4 @@
-"""Commands of the training layer: train, eval, compare, demo."""
+"""Commands of the training layer: train, eval, pack, branch, compare, demo."""
 
 from __future__ import annotations
 
@@ -77,6 +77,16 @@ def register(sub) -> None:
                    "about the actor's size: evaluates and analyses the same, cannot continue training)")
     p.set_defaults(func=cmd_pack)
 
+    p = sub.add_parser("branch", help="a new run from another's finished first stage, its second stage under other "
+                       "settings", description="Copy RUN's first stage, evaluations and recording into OUT with the "
+                       "--set changes (method, train_steps, latent.*, record.*, handover.* only); then "
+                       "`mshuman train --resume OUT` fits the latent and trains the second stage.")
+    p.add_argument("run", metavar="RUN")
+    p.add_argument("--out", required=True, metavar="OUT", help="new directory")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a second-stage setting: method, train_steps, latent.*, record.*, handover.*")
+    p.set_defaults(func=cmd_branch)
+
     p = sub.add_parser("compare", help="run the task x method grid and write the paper-style table and curves")
     p.add_argument("--tasks", default=",".join(TASKS))
     p.add_argument("--methods", default=",".join(METHODS))
@@ -85,14 +95,14 @@ def register(sub) -> None:
     p.add_argument("--collect-steps", type=int, default=None, metavar="M")
     p.add_argument("--train-steps", type=int, default=None, metavar="N")
     p.add_argument("--jobs", type=int, default=None,
-                   help="runs at a time (default: one per CPU core; with --backend ray and no --address, the local "
+                   help="runs at a time (default: one per CPU core; with --executor ray and no --address, the local "
                         "Ray instance's size)")
     add_model_options(p, variant=False)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override for every run")
     p.add_argument("--device", default=None, help="torch device of every run: auto | cpu | cuda")
-    p.add_argument("--backend", default="process", choices=["process", "ray"],
-                   help="process: worker processes on this machine; ray: one Ray task per run (pip install "
-                        "\"mshuman[ray]\")")
+    p.add_argument("--executor", default="process", choices=["process", "ray"],
+                   help="where the runs run: process: processes on this machine; ray: one Ray task per run "
+                        "(pip install \"mshuman[ray]\")")
     p.add_argument("--address", default=None, metavar="ADDR",
                    help="Ray cluster to run on (HEAD:6379, auto, ray://HEAD:10001); default: a local Ray instance")
     p.add_argument("--num-cpus", type=float, default=None, metavar="C",
@@ -234,6 +244,14 @@ def cmd_pack(args) -> int:
     return 0
 
 
+def cmd_branch(args) -> int:
+    from mshuman.training.branch import branch_run
+
+    out = branch_run(args.run, args.out, list(args.set))
+    print(f"{out}: {args.run}'s first stage, ready for its second; continue with: mshuman train --resume {out}")
+    return 0
+
+
 def cmd_compare(args) -> int:
     from mshuman.analysis.comparison import compare_grid, write_comparison
     from mshuman.errors import MshumanError
@@ -263,7 +281,7 @@ def cmd_compare(args) -> int:
         result = compare_grid([t.strip() for t in args.tasks.split(",") if t.strip()],
                               [m.strip() for m in args.methods.split(",") if m.strip()], list(range(args.seeds)),
                               args.out, preset_name=args.preset, overrides=sets, model_options=model_options,
-                              jobs=args.jobs, force=args.force, backend=args.backend, address=args.address,
+                              jobs=args.jobs, force=args.force, executor=args.executor, address=args.address,
                               num_cpus=args.num_cpus, num_gpus=args.num_gpus, runtime_env=runtime_env,
                               card_episodes=args.card_episodes, time_limit_s=time_limit)
     except KeyboardInterrupt:

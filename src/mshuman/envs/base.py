@@ -7,12 +7,13 @@ rendering. A task subclass sets its variant and config class and writes its rewa
 
 Everything the step loop needs (index arrays, normalisation constants, buffers, a view of MjData's buffer) is
 prepared once in ``__init__`` and packed for the compiled kernels (:mod:`mshuman.envs.kernels`); the reference
-is a table of q^r, q̇^r and the phase at 64 control times, evaluated at once. A step clips the excitations
-into the controls, runs ``mj_step`` ``frame_skip`` times, and then checks divergence (MuJoCo's bad-state
-warning counters and one finiteness test), computes the tracking errors and the fall test against the
-reference row and fills the observation with the next row as targets; with ``compiled_step`` all of it is one
-compiled call (:func:`~mshuman.envs.kernels.step_physics`), else ``mj_step`` runs through the bindings between
-two compiled calls. The reward and the info dict are built from the errors in Python.
+is a table of q^r, q̇^r and the phase at 64 control times, evaluated at once. Every task steps on one path
+(:meth:`MuscleEnv.step`): the excitations clipped into the controls, the task's hook before the physics
+(the exoskeleton's PID), ``mj_step`` ``frame_skip`` times through the bindings (with the root harness, one
+at a time; a MuJoCo engine error raises :class:`~mshuman.errors.MshumanError`), then one compiled readout
+(:func:`~mshuman.envs.kernels.step_readout`): divergence (MuJoCo's bad-state warning counters and one
+finiteness test), the tracking errors and the fall test against the reference row, and the observation with
+the next row as targets. The reward and the info dict are built from its named fields in Python.
 """
 
 from __future__ import annotations
@@ -32,9 +33,7 @@ import numpy as np
 from mshuman.envs.assist import RootHarness
 from mshuman.envs.config import WalkConfig, make_config
 from mshuman.envs.observation import ObservationNormaliser
-from mshuman.envs.kernels import (
-    ERROR_KEYS, F_FALL_FRACTION, F_MAX_RMS, I_MJ_STEP, MEM_FIELDS, clip_excitation, mj_step_address, mjdata_view,
-    pack_step, step_physics, step_readout, tracking_sums)
+from mshuman.envs.kernels import clip_excitation, pack_step, step_readout, tracking_sums
 from mshuman.envs.task_core import TrackingLayout, index_array, summary_errors
 from mshuman.errors import MshumanError
 from mshuman.models.loading import LoadedModel, compile_spec, load_model
@@ -49,7 +48,6 @@ _BAD_STATE_WARNINGS = slice(int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mj
 assert (_BAD_STATE_WARNINGS.stop - _BAD_STATE_WARNINGS.start == 3
         and int(mujoco.mjtWarning.mjWARN_BADQVEL) == _BAD_STATE_WARNINGS.start + 1)
 _INTEGRATION = mujoco.mjtState.mjSTATE_INTEGRATION
-_MJ_STEP = mj_step_address()  # 0 where the library is not found: the env steps through the bindings
 LOCK_PREFIX = "mshuman_lock_"
 MUJOCO_LOGGER = logging.getLogger("mshuman.mujoco")
 
@@ -340,36 +338,28 @@ class MuscleEnv(gym.Env):
         # object: some µs per step, with the caches as mj_step leaves them), the readout's inputs packed
         self._ctrl, self._bad_counts = self.data.ctrl, self.data.warning.number[_BAD_STATE_WARNINGS]
         self._has_task_observation = bool(self._task_observation_sizes())
-        self._action_shape = (self.n_muscles,)
-        self._mem, self._ints, self._consts = self._pack_step()
+        self._mem, self._layout, self._ints, self._floats = self._pack_step()
         self._load_reference(0)
-        # the whole step in one compiled call (kernels.step_physics) where no Python runs between the controls,
-        # mj_step and the readout: no root harness, no task hook before the physics, no task observation.
-        # False: the same step through the bindings, part by part
-        self.compiled_step = cfg.compiled_step and bool(self._ints[I_MJ_STEP]) and not self.assist.enabled and (
-            type(self)._before_physics is MuscleEnv._before_physics) and not self._has_task_observation
         self._has_task_info = type(self)._task_info is not MuscleEnv._task_info
 
     def _pack_step(self):
-        """MjData's view and the packed index arrays and constants of :func:`~mshuman.envs.kernels.step_readout`."""
+        """The inputs of :func:`~mshuman.envs.kernels.step_readout`: MjData's view, the named layout and the
+        packed index arrays and constants (:func:`~mshuman.envs.kernels.pack_step`)."""
         m, L, ob, term = self.model, self.tracking_layout, self.obs_normaliser.map, self.config.termination
-        mem, offsets = mjdata_view(self.data)
-        ints, consts = pack_step(
-            {**dict(zip(MEM_FIELDS, offsets)), "nq": m.nq, "nv": m.nv, "na": m.na, "nu": m.nu,
-             "root_quat": L.root_quat, "root_vertical": L.root_vertical, "mj_step": _MJ_STEP,
-             "model": m._address, "data": self.data._address, "nstep": self.frame_skip},
-            {"tracked_q": L.tracked_q, "tracked_v": L.tracked_v, "concerned_q": L.concerned_q,
-             "root_horizontal": ob.root_horizontal, "qpos_columns": ob.qpos_columns,
-             "muscle_rows": index_array(ob.muscle_rows), "act_rows": index_array(ob.act_rows),
-             "ctrl_rows": self._ctrl_index},
+        return pack_step(
+            self.data,
+            {"nq": m.nq, "nv": m.nv, "na": m.na, "nu": m.nu, "root_quat": L.root_quat,
+             "root_vertical": L.root_vertical},
             {"root_inv": ob.root_inv, "clip": ob.clip, "max_qvel_sq": self._max_qvel_sq,
              "height_offset": L.height_offset, "fall_fraction": term.fall_height_fraction,
              "max_rms": term.max_tracking_rms, "n_q": max(len(L.tracked_q), 1), "n_v": max(len(L.tracked_v), 1),
              "n_concerned": L.n_concerned},
+            {"tracked_q": L.tracked_q, "tracked_v": L.tracked_v, "concerned_q": L.concerned_q,
+             "root_horizontal": ob.root_horizontal, "qpos_columns": ob.qpos_columns,
+             "muscle_rows": index_array(ob.muscle_rows), "act_rows": index_array(ob.act_rows)},
             {"q_offset": ob.q_offset, "q_inv": ob.q_inv, "v_inv": ob.v_inv, "force_scale": ob.force_scale,
              "length_scale": ob.length_scale, "length_offset": ob.length_offset,
              "velocity_scale": ob.velocity_scale})
-        return mem, ints, consts
 
     # ---- hooks for tasks ---------------------------------------------------------------------------
     def _setup_task(self) -> None:
@@ -480,7 +470,7 @@ class MuscleEnv(gym.Env):
         self._steps = 0
         self._load_reference(0)
         term = cfg.termination  # read at each reset, like every setting of the episode
-        self._consts[F_FALL_FRACTION], self._consts[F_MAX_RMS] = term.fall_height_fraction, term.max_tracking_rms
+        self._layout[0]["fall_fraction"], self._layout[0]["max_rms"] = term.fall_height_fraction, term.max_tracking_rms
         qpos, qvel = self._reference_at(0)
         qpos, qvel = qpos.copy(), qvel.copy()
         if len(self.joints.locked):
@@ -579,36 +569,18 @@ class MuscleEnv(gym.Env):
         (MuJoCo's bad-state warning counters moved, or the state failed
         :func:`~mshuman.envs.kernels.state_is_sane`: |q̇|² above the bound, a non-finite q̈), the tracking errors
         against the reference now, the fall test, and the observation with the next reference row as targets
-        (repaired when diverged). Returns the readout tuple of :func:`~mshuman.envs.kernels.step_readout` and the
-        observation."""
+        (repaired when diverged). Returns the :class:`~mshuman.envs.kernels.Readout` and the observation."""
         i = self._table_row(self._steps)
         ob = self.obs_normaliser
         if self._has_task_observation:
             ob.write_task(self._task_observation())
         obs = ob.last = np.empty(ob.size, np.float32)
-        return step_readout(self._mem, self._ints, self._consts, self._bad_counts, self._table, ob.buffer, obs,
-                            self._bad_warnings, i), obs
+        return step_readout(self._mem, self._layout, self._ints, self._floats, self._bad_counts, self._table,
+                            ob.buffer, obs, self._bad_warnings, i), obs
 
-    def step(self, action):
-        if self.compiled_step:  # the excitations clipped, mj_step and the readout in one call
-            a = action if type(action) is np.ndarray else np.asarray(action)
-            if a.shape != self._action_shape or a.dtype.char not in "fd":
-                a = np.asarray(a, dtype=np.float64) if a.shape == self._action_shape else self._set_action(a)
-            row = self._steps + 1 - self._chunk_start  # (before reading self._table: a new one may be made)
-            if row < 0 or row + 1 >= self.REFERENCE_CHUNK:
-                row = self._table_row(self._steps + 1)
-            ob = self.obs_normaliser
-            obs = np.empty(ob.size, np.float32)
-            clipped_actions, first_nan, out = step_physics(
-                a, self._mem, self._ints, self._consts, self._bad_counts, self._table, ob.buffer, obs,
-                self._bad_warnings, row)
-            if first_nan >= 0:
-                self._set_action(a)  # raises InvalidActionError, naming the muscles
-            ob.last = obs
-            self._steps += 1
-        else:
-            clipped_actions = self._set_action(action)
-            self._before_physics()
+    def _physics(self) -> None:
+        """``frame_skip`` MuJoCo steps (with the root harness: the harness's wrench set before each one)."""
+        try:
             if self.assist.enabled:  # the harness follows the state at the physics rate (envs/assist.py)
                 qref, vref = self._ref_next
                 for _ in range(self.frame_skip):
@@ -616,17 +588,26 @@ class MuscleEnv(gym.Env):
                     mujoco.mj_step(self.model, self.data)
             else:
                 mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
-            self._steps += 1
-            out, obs = self._read_state()
+        except mujoco.FatalError as exc:
+            raise MshumanError(f"MuJoCo's engine stopped at t = {self.data.time:.3f} s: {exc}. The env cannot "
+                               "continue this episode; call reset()") from exc
+
+    def step(self, action):
+        clipped_actions = self._set_action(action)
+        self._before_physics()
+        self._physics()
+        self._steps += 1
+        out, obs = self._read_state()
         t = self._t = self._t0 + self._steps * self.control_dt
-        diverged, self._bad_warnings, fell = out[0], out[1], out[2]
-        errors = {} if diverged else dict(zip(ERROR_KEYS, out[5:]))
+        diverged = out.diverged
+        self._bad_warnings = out.bad_warnings
+        errors = {} if diverged else out.errors._asdict()
         reward, terms, diagnostics = (0.0, self._zero_terms(), {}) if diverged else self._reward(errors)
-        terminated = diverged or fell
+        terminated = diverged or out.fell
         truncated = not terminated and self._steps >= self.max_steps
         info = {"reward_terms": terms, "reward_diagnostics": diagnostics, "tracking_error": errors,
-                "diverged": diverged, "fell": fell, "clipped_actions": clipped_actions,
-                "clipped_observations": out[3], "phase": out[4], "time": t}
+                "diverged": diverged, "fell": out.fell, "clipped_actions": clipped_actions,
+                "clipped_observations": out.clipped_observations, "phase": out.phase, "time": t}
         if self.assist.enabled:
             info["root_assist"] = self.assist.step_info()
         if self._has_task_info:

@@ -81,10 +81,6 @@ class WalkConfig:
     termination: Termination = field(default_factory=Termination)
     observation: ObservationScales = field(default_factory=ObservationScales)
     assist: RootAssist = field(default_factory=RootAssist)  # pelvis harness; off (strength 0) as in the paper
-    # the excitation clip, mj_step and the step's readout in one compiled call where the task allows it
-    # (MuscleEnv.compiled_step); False: mj_step through the bindings, which turn a MuJoCo engine error into a
-    # Python exception (in the compiled call MuJoCo's own handler prints it and ends the process)
-    compiled_step: bool = True
 
 
 @dataclass
@@ -92,14 +88,8 @@ class ExoPID:
     """PID gains of the exoskeleton joints, by joint (hip, knee, ankle); torques in N m.
 
     The P and D parts run at the physics rate inside MuJoCo (the exo motors become servos), the I part and
-    the reference velocity feed-forward are updated once per control step. With these gains the exo follows
-    its reference cycle within 0.012 rad RMS (0.041 rad max) while dragging the passive human's legs
-    (MS-Human-700, gravity off, 1.17 s), with peak torques of 34 N m (motor limit 100 N m). Twice the gains of
-    earlier versions (800/600/300 N m/rad): with the human on the reference they halve the bandage forces the
-    tracking error adds (docs/variants.md); four times the gains track worse at the 2 ms timestep.
-    A feed-forward of the exo's gravity and Coriolis torques (MuJoCo's ``qfrc_bias``) or of its inverse
-    dynamics along the reference made the forces larger, not smaller: the bandages carry part of the exo's
-    weight, so the two fight.
+    the reference velocity feed-forward are updated once per control step. docs/variants.md ("PID gains")
+    gives how well these gains track and why they are these.
     """
 
     kp: dict[str, float] = field(default_factory=lambda: {"hip": 1600.0, "knee": 1200.0, "ankle": 600.0})  # N m/rad

@@ -90,7 +90,6 @@ class WalkEnv(MuscleEnv):
     | ``max_cycles`` | 5 | episode length in cycles |
     | ``random_start`` | True | random initial phase |
     | ``render_mode`` | None | ``"rgb_array"`` |
-    | ``compiled_step`` | True | clip, ``mj_step`` and readout in one compiled call (:mod:`mshuman.envs.kernels`); False: through the bindings |
 
     Attributes used by the action representations and training: ``muscle_names``, ``n_muscles``,
     ``profile``, ``loaded``, ``reference``, ``control_dt``, ``frame_skip``, ``obs_dict()``.

@@ -1,5 +1,5 @@
 """The comparison experiment's runs: every (task, method, seed) run of a grid, in parallel processes or as tasks
-on a Ray cluster (``backend="ray"``). The paper-style table and learning curves over those runs are
+on a Ray cluster (``executor="ray"``). The paper-style table and learning curves over those runs are
 :mod:`mshuman.analysis.comparison`'s (``compare_grid`` runs this grid, then writes them).
 
 Layout of ``OUT``::
@@ -10,7 +10,7 @@ Layout of ``OUT``::
     OUT/learning_curves.png       evaluation return against env steps, one panel per task (Fig. 5)
 
 Running ``compare`` again into the same ``OUT`` skips complete runs and resumes unfinished ones. With the Ray
-backend every run writes its directory itself, on whichever node it runs: on a cluster ``OUT`` must be a path of a
+executor every run writes its directory itself, on whichever node it runs: on a cluster ``OUT`` must be a path of a
 file system that every node shares (docs/training.md, "Running the grid on a Ray cluster").
 """
 
@@ -60,7 +60,7 @@ def grid_configs(tasks: list[str], methods: list[str], seeds: list[int], preset_
     return out
 
 
-BACKENDS = ("process", "ray")
+EXECUTORS = ("process", "ray")  # where the runs of a grid run (compare --executor)
 
 
 def run_resources(config: TrainConfig, num_cpus: float | None = None, num_gpus: float | None = None) -> dict:
@@ -89,6 +89,8 @@ def _worker(config_dict: dict, run_dir: str, deadline: float | None = None) -> d
     if limit is not None and limit <= 0:
         return {"status": "stopped", "reason": "time limit", "wall_time_s": 0.0}
     try:
+        if not (Path(run_dir) / "config.json").is_file():
+            _branch_from_twin(TrainConfig.from_dict(config_dict), Path(run_dir))
         if (Path(run_dir) / "config.json").is_file():
             metrics = resume(run_dir, progress=False, time_limit_s=limit)
         else:
@@ -104,17 +106,45 @@ def _worker(config_dict: dict, run_dir: str, deadline: float | None = None) -> d
         return {"status": "failed", "error": f"{type(exc).__name__}: {exc}", "wall_time_s": time.perf_counter() - t}
 
 
+# a method whose first stage is another's (the same SAC on the same representation, seed and settings): its
+# run starts as a branch of that method's run when that run's first stage is finished (mshuman.training.branch)
+FIRST_STAGE_TWINS = {"sar-ours": "tsht"}
+
+
+def _branch_from_twin(config: TrainConfig, run_dir: Path) -> bool:
+    """Start ``run_dir`` as a branch of its twin run in the same grid (:data:`FIRST_STAGE_TWINS`) when the twin's
+    first stage is finished and its settings are this run's but for the method; True when it did."""
+    from mshuman.training.branch import branch_config, branch_run
+    from mshuman.training.rundir import RunDirectory
+
+    twin_method = FIRST_STAGE_TWINS.get(config.method)
+    if twin_method is None:
+        return False
+    twin = run_dir.parent / run_dir.name.replace(f"-{config.method}-", f"-{twin_method}-", 1)
+    try:
+        src = RunDirectory.open(twin)
+        state = src.read_json("progress.json") or {}
+        if f"stage:{METHODS[twin_method].stages[0].name}" not in state.get("done", []):
+            return False
+        if branch_config(src.config(), {"method": config.method}).to_dict() != config.to_dict():
+            return False
+    except MshumanError:
+        return False
+    branch_run(twin, run_dir, {"method": config.method})
+    return True
+
+
 def run_grid(tasks: list[str], methods: list[str], seeds: list[int], out: str | Path, *, preset_name: str = "quick",
              overrides: list[str] | dict | None = None, model_options: dict | None = None, jobs: int | None = None,
-             force: bool = False, progress: bool = True, backend: str = "process", address: str | None = None,
+             force: bool = False, progress: bool = True, executor: str = "process", address: str | None = None,
              num_cpus: float | None = None, num_gpus: float | None = None,
              runtime_env: dict | None = None, time_limit_s: float | None = None) -> dict:
     """Run (or resume) every run of the grid into ``out/runs``; with ``time_limit_s`` every run stops at a
     checkpoint once that much wall time has passed since the grid started (``status`` "stopped"), and the same
     call again continues them run by run.
 
-    ``backend="process"``: ``jobs`` processes at a time on this machine (default one per CPU core).
-    ``backend="ray"``: one Ray task per run with the request of :func:`run_resources` (``num_cpus``,
+    ``executor="process"``: ``jobs`` processes at a time on this machine (default one per CPU core).
+    ``executor="ray"``: one Ray task per run with the request of :func:`run_resources` (``num_cpus``,
     ``num_gpus`` per run), on the cluster at ``address`` (``"auto"``, ``"HEAD:6379"``, ``"ray://HEAD:10001"``;
     default ``$RAY_ADDRESS``, which ``ray job submit`` sets; ``runtime_env`` is passed to ``ray.init``) or,
     without one, on a new local Ray instance with room for ``jobs`` runs at a time. A Ray connection already
@@ -125,16 +155,16 @@ def run_grid(tasks: list[str], methods: list[str], seeds: list[int], out: str | 
     """
     from tqdm import tqdm
 
-    if backend not in BACKENDS:
-        raise MshumanError(f"unknown backend {backend!r}; choose from {', '.join(BACKENDS)}")
-    if backend == "process" and (address or num_cpus is not None or num_gpus is not None or runtime_env):
-        raise MshumanError("address, num_cpus, num_gpus and runtime_env are Ray requests; give backend='ray' "
-                           "(--backend ray)")
+    if executor not in EXECUTORS:
+        raise MshumanError(f"unknown executor {executor!r}; choose from {', '.join(EXECUTORS)}")
+    if executor == "process" and (address or num_cpus is not None or num_gpus is not None or runtime_env):
+        raise MshumanError("address, num_cpus, num_gpus and runtime_env are Ray requests; give executor='ray' "
+                           "(--executor ray)")
     out = Path(out)
     deadline = None if time_limit_s is None else time.time() + float(time_limit_s)
     configs = grid_configs(tasks, methods, seeds, preset_name, overrides, model_options)
     requests = {name: run_resources(cfg, num_cpus, num_gpus) for name, cfg in configs.items()}
-    ray = _import_ray() if backend == "ray" else None
+    ray = _import_ray() if executor == "ray" else None
     if ray is not None:
         address = address or os.environ.get("RAY_ADDRESS") or None
     if out.is_dir() and any(out.iterdir()):
@@ -161,12 +191,12 @@ def run_grid(tasks: list[str], methods: list[str], seeds: list[int], out: str | 
             shutil.rmtree(run_dir)  # a run that died before writing its config
         todo.append((name, cfg, run_dir))
     grid = {"tasks": tasks, "methods": methods, "seeds": seeds, "preset": preset_name, "overrides": overrides,
-            "backend": backend, "runs": status}
+            "executor": executor, "runs": status}
     write_json_atomic(out / "grid.json", grid)
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(todo) or 1))
     if todo:
         own = False
-        if backend == "process":
+        if executor == "process":
             where, results = f"{jobs} at a time", _process_results(todo, jobs, deadline)
         else:
             own = _ray_connect(ray, address, runtime_env, todo, requests, jobs)
@@ -209,7 +239,7 @@ def _import_ray():
     try:
         import ray
     except ImportError as exc:
-        raise MshumanError('--backend ray needs Ray: pip install "mshuman[ray]"') from exc
+        raise MshumanError('--executor ray needs Ray: pip install "mshuman[ray]"') from exc
     return ray
 
 

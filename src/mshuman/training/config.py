@@ -118,6 +118,7 @@ class HandoverConfig:
     bc_epochs: int = 20  # passes of behaviour cloning over the recorded frames (relabel-bc)
     bc_batch_size: int = 256
     bc_lr: float = 1e-3
+    critic_warmup: int = 0  # gradient steps of the critic alone on the recorded transitions (0: none)
 
 
 @dataclass
@@ -360,7 +361,8 @@ BOUNDS: dict[str, dict[str, tuple]] = {
                      "ae_max_epochs": AT_LEAST_ONE, "ae_patience": AT_LEAST_ONE,
                      "ae_val_fraction": (0.0, 1.0, False, True), "ae_max_seconds": POSITIVE},
     "RecordConfig": {"steps": AT_LEAST_ONE, "percentile": (0.0, 100.0, False, True)},
-    "HandoverConfig": {"bc_epochs": NON_NEGATIVE, "bc_batch_size": AT_LEAST_ONE, "bc_lr": POSITIVE},
+    "HandoverConfig": {"bc_epochs": NON_NEGATIVE, "bc_batch_size": AT_LEAST_ONE, "bc_lr": POSITIVE,
+                       "critic_warmup": NON_NEGATIVE},
     "EvalConfig": {"freq": AT_LEAST_ONE, "episodes": AT_LEAST_ONE},
 }
 

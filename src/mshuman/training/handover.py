@@ -15,6 +15,11 @@ the episode ended. Two ways to use it (issue "Table I at CPU scale"):
   likelihood under SAC's own squashed Gaussian (behaviour cloning; ``bc_epochs`` passes of Adam at ``bc_lr``), so
   the stage begins by acting as the first stage did, in the new space, and its first rollouts come from that actor.
 
+With ``critic_warmup`` > 0 (either mode) the new critic is first fitted to the recorded transitions alone:
+that many gradient steps of SAC's own critic loss (soft TD targets through the target network, the actor
+and the entropy coefficient held fixed, :func:`warm_up_critic`), so the first actor updates follow a critic
+that has seen the data instead of a random one.
+
 Both start the second stage's observation statistics from the first stage's (the recorded observations are
 the first stage's distribution). The transitions come from the record step, which the stage budgets leave
 out either way; nothing here takes an env step.
@@ -110,6 +115,40 @@ def clone_actor(model, observations: np.ndarray, actions: np.ndarray, epochs: in
     return {"nll_before": before, "nll_after": after, "action_mae_after": mae}
 
 
+def warm_up_critic(model, steps: int, batch_size: int) -> dict[str, float]:
+    """``steps`` gradient steps of SAC's critic loss on ``model``'s replay buffer with the actor and the entropy
+    coefficient fixed (policy evaluation of the actor as it is); returns the critic loss of the first and the
+    last step. Follows SB3's ``SAC.train`` for the critic part (the same targets, loss and Polyak update)."""
+    import torch
+    import torch.nn.functional as F
+    from stable_baselines3.common.utils import polyak_update
+
+    if model.log_ent_coef is not None:
+        ent_coef = torch.exp(model.log_ent_coef.detach())
+    else:
+        ent_coef = model.ent_coef_tensor
+    model.policy.set_training_mode(True)
+    losses = []
+    for _ in range(int(steps)):
+        data = model.replay_buffer.sample(int(batch_size), env=model._vec_normalize_env)
+        with torch.no_grad():
+            next_actions, next_log_prob = model.actor.action_log_prob(data.next_observations)
+            next_q = torch.min(torch.cat(model.critic_target(data.next_observations, next_actions), dim=1),
+                               dim=1, keepdim=True)[0]
+            next_q = next_q - ent_coef * next_log_prob.reshape(-1, 1)
+            target = data.rewards + (1 - data.dones) * model.gamma * next_q
+        current = model.critic(data.observations, data.actions)
+        loss = 0.5 * sum(F.mse_loss(q, target) for q in current)
+        model.critic.optimizer.zero_grad()
+        loss.backward()
+        model.critic.optimizer.step()
+        polyak_update(model.critic.parameters(), model.critic_target.parameters(), model.tau)
+        polyak_update(model.batch_norm_stats, model.batch_norm_stats_target, 1.0)
+        losses.append(float(loss.detach()))
+    model.policy.set_training_mode(False)
+    return {"critic_loss_first": losses[0], "critic_loss_last": losses[-1]} if losses else {}
+
+
 def hand_over(model, vec, representation, recording: dict, handover, seed: int) -> dict:
     """Start ``model`` (a freshly built SAC of the second stage on ``vec``) from the first stage's recording
     (module docstring); returns what was done, for the log and ``progress.json``."""
@@ -135,7 +174,10 @@ def hand_over(model, vec, representation, recording: dict, handover, seed: int) 
         out.update(clone_actor(model, obs, actions, handover.bc_epochs, handover.bc_batch_size, handover.bc_lr,
                                seed))
         model.policy_warmup = True  # the cloned actor acts from the first step
+    if handover.critic_warmup > 0:
+        out.update(warm_up_critic(model, handover.critic_warmup, model.batch_size))
     return out
 
 
-__all__ = ["HANDOVER_MODES", "clone_actor", "fill_replay_buffer", "hand_over", "recorded_transitions", "relabel"]
+__all__ = ["HANDOVER_MODES", "clone_actor", "fill_replay_buffer", "hand_over", "recorded_transitions", "relabel",
+           "warm_up_critic"]

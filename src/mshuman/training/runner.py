@@ -545,7 +545,10 @@ class _Trainer:
                          f"within RMS {info['relabel_rmse']:.4f} of the recorded; the latent alone "
                          f"{info['latent_rmse'] if info['latent_rmse'] is not None else float('nan'):.4f})"
                          + (f", actor cloned (NLL per action {info['nll_before']:.3f} -> {info['nll_after']:.3f}, "
-                            f"mean |action error| {info['action_mae_after']:.3f})" if "nll_after" in info else ""))
+                            f"mean |action error| {info['action_mae_after']:.3f})" if "nll_after" in info else "")
+                         + (f", critic warmed up for {cfg.handover.critic_warmup} gradient steps (loss "
+                            f"{info['critic_loss_first']:.3g} -> {info['critic_loss_last']:.3g})"
+                            if "critic_loss_last" in info else ""))
             episodes_before = int(self.state["episodes"])
             self.evals = [r for r in self.evals if r["stage"] != stage.name]  # rows of a killed, uncheckpointed try
             self.say(f"{stage.name}: SAC on '{stage.representation}' ({model.action_space.shape[0]} actions, "

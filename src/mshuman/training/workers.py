@@ -2,21 +2,16 @@
 group of the ``n_envs`` envs in turn.
 
 SB3's ``SubprocVecEnv`` (and Gymnasium's ``AsyncVectorEnv``) run one env per process, so every vector step
-pays one pipe round trip per env. On a 2-core machine a legs-model step takes about 1 ms and that round trip
-(two process wake-ups, pickling, the scheduler moving processes between cores) about as much: two
-``SubprocVecEnv`` workers stepped 691 env steps/s where one env alone in one process stepped 829 (random
-actions, one run): 0.42 of two envs' rate. Neither library has a
-worker holding several envs, so this one is written here; its protocol follows ``SubprocVecEnv``'s, and so
-do its semantics, env by env: after an episode ends the env is reset at once, the last observation is in
+pays one pipe round trip per env, about as long as a legs-model step on 2 cores. Neither library has a worker
+holding several envs, so this one is written here; its protocol follows ``SubprocVecEnv``'s, and so do its
+semantics, env by env: after an episode ends the env is reset at once, the last observation is in
 ``info["terminal_observation"]`` and ``info["TimeLimit.truncated"]`` says a time limit ended it; ``seed(s)``
 seeds env ``i`` with ``s + i``; ``get_attr``/``set_attr``/``env_method`` reach the envs by their global
 index.
 
-A worker that blocks on its pipe between steps lets its core halt, and on the 2-vCPU VM of our measurements
-the next physics step then runs 25-55 % slower (a 0.3-1 ms sleep between steps of one env, measured). So a
-worker first polls its pipe for ``spin_s`` (2 ms), which covers the main process's work between two vector
-steps, and only then blocks, so an SAC update (tens of ms) costs the cores 2 ms of polling each. With 8 envs
-on each of 2 workers, this took the legs model from 866 to 1261 env steps/s (random actions, one run).
+A worker polls its pipe for ``spin_s`` (2 ms) before it blocks: a core that halts between steps runs the next
+physics step slower, and 2 ms covers the main process's work between two vector steps. The measurements
+behind both choices are in benchmarks/README.md ("Training with the recipe").
 
 While the workers step, the main process can work too: ``while_stepping`` (a callable, None by default)
 runs in ``step_wait`` before the results are read. SAC's updates use it (``overlap_updates``,

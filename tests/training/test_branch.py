@@ -1,0 +1,76 @@
+"""A run branched from another's first stage (mshuman.training.branch): only second-stage settings may change,
+the first stage and its evaluations are the source's, and the branch trains its second stage on resume."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from mshuman.errors import MshumanError
+from mshuman.training.branch import branch_config, branch_run
+from mshuman.training.config import preset
+
+
+def test_second_stage_settings_may_change():
+    src = preset("quick", "walk", "tsht")
+    new = branch_config(src, ["latent.dim=50", 'latent.fit_on="excitation"', 'handover.mode="relabel-bc"',
+                              "train_steps=5000", 'method="sar-ours"'])
+    assert (new.latent.dim, new.latent.fit_on, new.handover.mode, new.train_steps, new.method) == \
+        (50, "excitation", "relabel-bc", 5000, "sar-ours")
+    assert new.sac == src.sac and new.collect_steps == src.collect_steps and new.seed == src.seed
+
+
+@pytest.mark.parametrize("change, named", [("sac.learning_rate=0.01", "sac.learning_rate"), ("seed=3", "seed"),
+                                           ("collect_steps=10", "collect_steps"),
+                                           ('env_kwargs={"max_cycles": 3}', "env_kwargs")])
+def test_a_setting_of_the_first_stage_is_refused(change, named):
+    with pytest.raises(MshumanError, match=named):
+        branch_config(preset("quick", "walk", "tsht"), [change])
+
+
+def test_a_method_with_another_first_stage_is_refused():
+    with pytest.raises(MshumanError, match="does not begin with tsht's first stage"):
+        branch_config(preset("quick", "walk", "tsht"), ['method="sar"'])  # sar's first stage is on the muscles
+    with pytest.raises(MshumanError, match="does not begin"):
+        branch_config(preset("quick", "walk", "tsht"), ['method="e2e"'])
+
+
+@pytest.mark.slow
+def test_a_branch_trains_its_second_stage_after_the_sources_first(tmp_path):
+    from training_helpers import tiny_config
+
+    from mshuman.training import train
+    from mshuman.training.runner import resume
+
+    src = tmp_path / "src"
+    train(tiny_config("walk", "tsht", **{"handover.mode": "relabel"}), src, progress=False)
+    out = branch_run(src, tmp_path / "b", ["latent.dim=4", 'method="sar-ours"'])
+    progress = json.loads((out / "progress.json").read_text())
+    assert progress["done"] == ["stage:collect", "record"] and "train" not in progress["stages"]
+    assert not (out / "train").exists() and (out / "collect" / "model.zip").is_file()
+    metrics = resume(out, progress=False)
+    assert metrics["complete"]
+    rows = json.loads((out / "eval.json").read_text())
+    src_rows = json.loads((src / "eval.json").read_text())
+    assert [r for r in rows if r["stage"] == "collect"] == [r for r in src_rows if r["stage"] == "collect"]
+    assert any(r["stage"] == "train" for r in rows)
+    done = json.loads((out / "progress.json").read_text())
+    assert done["latent"]["dim"] == 4 and done["branched_from"]["run"] == str(src.resolve())
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["method"] == "sar-ours" and cfg["latent"]["dim"] == 4
+    with pytest.raises(MshumanError, match="not empty"):
+        branch_run(src, out, [])  # a branch never overwrites a run
+
+
+def test_an_unfinished_first_stage_is_not_branched(tmp_path):
+    from mshuman.training.rundir import RunDirectory
+
+    run = RunDirectory.create(tmp_path / "r")
+    preset("quick", "walk", "tsht").save(run.path / "config.json")
+    run.write_json("progress.json", {"done": [], "sessions": 1, "wall_time_s": 0.0, "timers": {}, "episodes": 0,
+                                     "stages": {}, "resumes": [], "eval_env_steps": 0})
+    run.unlock()
+    with pytest.raises(MshumanError, match="not finished; resume it first"):
+        branch_run(run.path, tmp_path / "b", [])
+    assert not (tmp_path / "b").exists()
