@@ -132,3 +132,25 @@ def test_a_bad_reference_fails_before_the_run_directory_exists(tmp_path, capsys)
                  "--out", str(out), "--no-progress"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and "not a .npz file" in err[-1] and not out.exists()
+
+
+def test_ctrl_c_while_a_run_starts_says_what_exists(tmp_path, monkeypatch, capsys):
+    """A Ctrl-C before the run's own handling begins (building envs, workers starting) is one line saying
+    whether anything was written and which command continues, exit 130."""
+    import mshuman.training as training
+
+    def interrupted(config, out, **_):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(training, "train", interrupted)
+    assert main(["train", "--preset", "quick", "--model", "myofullbody", "--out", str(tmp_path / "r")]) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "nothing was written; run the same command again" in err[0]
+
+    def interrupted_resume(run, **_):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(training, "resume", interrupted_resume)
+    assert main(["train", "--resume", str(tmp_path / "x")]) == 130
+    err = capsys.readouterr().err.strip()
+    assert "continue with: mshuman train --resume" in err and "Traceback" not in err

@@ -101,6 +101,8 @@ def main() -> int:
             at = total * (k + 0.5) / args.moments
             r = run(first, interrupt_after=at)
             lines = [line for line in r["stderr"].splitlines() if line.strip()]
+            if name == "train" and lines and "--resume" not in lines[-1]:
+                again = first  # "nothing was written; run the same command again"
             cont = run(again)
             row = {"moment_s": round(at, 1), "signalled": r["signalled_at_s"] is not None, "rc": r["rc"],
                    "traceback": "Traceback" in r["stderr"] or "Traceback" in r["stdout"],

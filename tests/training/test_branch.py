@@ -74,3 +74,15 @@ def test_an_unfinished_first_stage_is_not_branched(tmp_path):
     with pytest.raises(MshumanError, match="not finished; resume it first"):
         branch_run(run.path, tmp_path / "b", [])
     assert not (tmp_path / "b").exists()
+
+
+def test_a_grid_compares_only_the_settings_a_method_reads():
+    """A one-stage run (e2e) never reads the latent, recording or handover settings: changing them in a grid
+    leaves its finished runs valid; a two-stage run's do count."""
+    from mshuman.training.compare import used_settings
+
+    e2e, tsht = preset("cpu-table", "walk", "e2e"), preset("cpu-table", "walk", "tsht")
+    other_e2e = branch_config(tsht, ['handover.mode="relabel"', "latent.dim=8"])
+    other_e2e.method = "e2e"
+    assert used_settings(other_e2e) == used_settings(e2e)
+    assert used_settings(branch_config(tsht, ["latent.dim=8"])) != used_settings(tsht)

@@ -107,6 +107,24 @@ def test_recorded_transitions_take_the_next_observation_and_the_ends_as_recorded
         recorded_transitions({"excitation": np.zeros((2, 3))})
 
 
+def test_the_recording_holds_the_deterministic_policys_excitations_beside_the_sampled():
+    """With transitions the recording also keeps the teacher: the deterministic policy's excitations on each
+    recorded observation, while the recorded excitations are the sampled policy's."""
+    import mshuman  # noqa: F401  (registers the environments)
+    from mshuman.training.evaluation import record_activations
+
+    env = MuscleActions(gym.make("mshuman/Walk-v0", model="myofullbody"), mapping="affine")
+    n = env.action_space.shape[0]
+    try:
+        rec = record_activations(env, lambda o, det: np.full(n, -0.6 if det else 0.4, np.float32), 12, False, 0.0,
+                                 seed=3, transitions=True)
+    finally:
+        env.close()
+    np.testing.assert_allclose(rec["teacher_excitation"], 0.2, atol=1e-6)  # (a + 1) / 2 of the deterministic -0.6
+    np.testing.assert_allclose(rec["excitation"], 0.7, atol=1e-6)  # of the sampled 0.4
+    assert rec["teacher_excitation"].shape == rec["excitation"].shape == (12, n)
+
+
 def test_the_buffer_holds_the_transitions_in_rows_of_its_envs():
     from stable_baselines3.common.buffers import ReplayBuffer
 
@@ -206,6 +224,6 @@ def test_a_tsht_run_whose_second_stage_starts_from_the_recording(tmp_path, mode)
     assert progress["stages"]["train"]["replay_buffer_size"] == 96 + 96  # the recording, then the stage's own
     assert ("nll_after" in info) == (mode == "relabel-bc")
     if mode == "relabel-bc":
-        assert info["nll_after"] < info["nll_before"]
+        assert info["nll_after"] < info["nll_before"] and info["bc_targets"] == "teacher"
     assert ("critic_loss_last" in info) == (warmup > 0)
     assert "starts from the first stage's recording" in (run / "train.log").read_text()

@@ -174,3 +174,4 @@ def test_the_cpu_table_preset_is_the_walking_recipe_at_300k_steps_per_stage():
             assert cfg.env_kwargs == {"termination": {"max_tracking_rms": 0.15}, "max_cycles": 18}
             assert (cfg.eval.freq, cfg.record.steps, cfg.checkpoint_freq) == (25_000, 50_000, 50_000)
             assert cfg.action_mapping == "sigmoid" and cfg.normalize_obs  # the recipe, as the quick preset's
+            assert (cfg.latent.dim, cfg.latent.fit_on) == (50, "excitation")

@@ -136,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mshuman {args.command}: error: {os_error_message(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as exc:  # Interrupted carries what was kept and how to go on
-        print(f"mshuman {args.command}: {exc or 'interrupted'}", file=sys.stderr)
+        print(f"mshuman {args.command}: {str(exc) or 'interrupted'}", file=sys.stderr)
         return 130
 
 

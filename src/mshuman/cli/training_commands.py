@@ -184,18 +184,34 @@ def cmd_train(args) -> int:
     from mshuman.errors import MshumanError
     from mshuman.training import apply_overrides, preset, resume, train
 
+    from mshuman.errors import Interrupted
+
     limit = parse_duration(args.time_limit, "--time-limit") if args.time_limit is not None else None
-    if args.resume:
-        if args.out or args.force or _overrides(args):
-            raise MshumanError("--resume RUN continues RUN with its saved config; give no --out, --force or options "
-                               "(--time-limit is allowed)")
-        metrics = resume(args.resume, progress=not args.no_progress, time_limit_s=limit)
-    else:
-        if not args.out:
-            raise MshumanError("give --out RUN (a new or empty directory), or --resume RUN")
-        config = apply_overrides(preset(args.preset, args.task, args.method), _overrides(args))
-        metrics = train(config, args.out, force=args.force, progress=not args.no_progress, time_limit_s=limit)
     run = args.resume or args.out
+    try:
+        if args.resume:
+            if args.out or args.force or _overrides(args):
+                raise MshumanError("--resume RUN continues RUN with its saved config; give no --out, --force or "
+                                   "options (--time-limit is allowed)")
+            metrics = resume(args.resume, progress=not args.no_progress, time_limit_s=limit)
+        else:
+            if not args.out:
+                raise MshumanError("give --out RUN (a new or empty directory), or --resume RUN")
+            config = apply_overrides(preset(args.preset, args.task, args.method), _overrides(args))
+            metrics = train(config, args.out, force=args.force, progress=not args.no_progress, time_limit_s=limit)
+    except KeyboardInterrupt as exc:  # before the run's own Ctrl-C handling began (start-up): say what exists
+        if isinstance(exc, Interrupted):
+            raise
+        from pathlib import Path
+
+        if args.resume:
+            raise Interrupted(f"interrupted (Ctrl-C) while resuming; {run} is as its last checkpoint left it; "
+                              f"continue with: mshuman train --resume {run}") from None
+        if (Path(run) / "config.json").is_file():
+            raise Interrupted(f"interrupted (Ctrl-C) while starting; {run} holds no trained steps yet; continue "
+                              f"with: mshuman train --resume {run}") from None
+        raise Interrupted("interrupted (Ctrl-C) before the run was created; nothing was written; run the same "
+                          "command again") from None
     if args.json:
         print_json(metrics)
     elif metrics.get("stopped"):

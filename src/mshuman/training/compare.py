@@ -60,6 +60,19 @@ def grid_configs(tasks: list[str], methods: list[str], seeds: list[int], preset_
     return out
 
 
+# the settings a one-stage method never reads (a grid may change them without touching its finished runs)
+SECOND_STAGE_ONLY = ("latent", "record", "handover", "sar_phi")
+
+
+def used_settings(config: TrainConfig) -> dict:
+    """``config`` as a dict without the settings its method never reads (:data:`SECOND_STAGE_ONLY` for e2e)."""
+    d = config.to_dict()
+    if not METHODS[config.method].two_stage:
+        for key in SECOND_STAGE_ONLY:
+            d.pop(key, None)
+    return d
+
+
 EXECUTORS = ("process", "ray")  # where the runs of a grid run (compare --executor)
 
 
@@ -184,7 +197,7 @@ def run_grid(tasks: list[str], methods: list[str], seeds: list[int], out: str | 
             continue
         if (run_dir / "config.json").is_file():
             saved = TrainConfig.load(run_dir / "config.json")
-            if saved.to_dict() != cfg.to_dict():
+            if used_settings(saved) != used_settings(cfg):
                 raise MshumanError(f"{run_dir} was started with another configuration; use --force to redo the grid "
                                    "or another --out")
         elif run_dir.exists():

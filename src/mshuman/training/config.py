@@ -30,7 +30,8 @@ Presets (:func:`preset`):
   on the MS-Human-700 legs model with M = N = 300,000, 4 envs, one gradient step per 16 env steps, episodes
   of 18 reference cycles (21 s at the legs reference) under the recipe's tracking limit, evaluation every 25k
   steps, 50,000 recorded steps, checkpoints every 50k: the recipe that made the legs model walk, the same for
-  every method and task.
+  every method and task; the paper's d = 50, fitted on the recorded excitations (a 20-d latent cannot carry
+  the walking first stage's excitations: docs/training.md, "The second stage from a walking first stage").
 
 Units: steps are environment (control) steps, summed over parallel envs (SB3's ``num_timesteps``); a stage's
 budget is rounded up to whole rollouts of ``train_freq * n_envs`` steps.
@@ -426,6 +427,7 @@ def preset(name: str, task: str = "walk", method: str = "tsht") -> TrainConfig:
             preset("quick", task, method), preset=name, model="ms-human-700-locomotion", collect_steps=300_000,
             train_steps=300_000, n_envs=4, env_kwargs=recipe["env_kwargs"], eval=EvalConfig(freq=25_000, episodes=5),
             record=RecordConfig(steps=50_000, percentile=50.0), checkpoint_freq=50_000,
+            latent=dataclasses.replace(preset("quick", task, method).latent, dim=50, fit_on="excitation"),
             sac=dataclasses.replace(preset("quick", task, method).sac, env_steps_per_update=16))
     return TrainConfig(
         task=task, method=method, preset=name, collect_steps=40_000, train_steps=20_000, device="cpu",

@@ -207,7 +207,9 @@ def record_activations(env: gym.Env, policy_predict: Callable[[np.ndarray, bool]
     ``episode_lengths``, ``kept`` (per episode), ``threshold`` (the return threshold). With ``transitions``
     also what a replay buffer needs (:mod:`mshuman.training.handover`): ``observation`` (frames × obs, the
     observation the action was taken on, float32), ``reward``, ``terminated`` and ``truncated`` per frame, and
-    ``terminal_observation`` (per episode, the observation after its last frame).
+    ``terminal_observation`` (per episode, the observation after its last frame), and ``teacher_excitation``:
+    the excitations the deterministic policy gives on each frame's observation (the stochastic policy's draws
+    are not touched by it; with ``deterministic`` they are the recorded excitations before the clip).
     """
     probe = _probe(env)
     n = len(probe.muscle_ids)
@@ -220,6 +222,7 @@ def record_activations(env: gym.Env, policy_predict: Callable[[np.ndarray, bool]
         reward = np.empty(steps, dtype=np.float32)
         terminated = np.zeros(steps, dtype=bool)
         truncated = np.zeros(steps, dtype=bool)
+        teacher = np.empty((steps, n), dtype=np.float32)
         terminal = []
     returns, lengths = [], []
     data = env.unwrapped.data
@@ -230,6 +233,7 @@ def record_activations(env: gym.Env, policy_predict: Callable[[np.ndarray, bool]
         while not done and t < steps:
             if transitions:
                 observation[t] = obs
+                teacher[t] = np.asarray(env.decode(np.asarray(policy_predict(obs, True), float).reshape(1, -1)))[0]
             obs, r, term, trunc, _ = env.step(policy_predict(obs, deterministic))
             exc[t] = data.ctrl[probe.muscle_ids]
             act[t] = data.act[probe.act_adr] if probe.has_act else exc[t]
@@ -252,7 +256,7 @@ def record_activations(env: gym.Env, policy_predict: Callable[[np.ndarray, bool]
            "episode_lengths": np.asarray(lengths), "kept": kept, "threshold": np.float64(threshold)}
     if transitions:
         out.update(observation=observation, reward=reward, terminated=terminated, truncated=truncated,
-                   terminal_observation=np.stack(terminal))
+                   terminal_observation=np.stack(terminal), teacher_excitation=teacher)
     return out
 
 

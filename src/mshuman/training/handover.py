@@ -11,9 +11,12 @@ the episode ended. Two ways to use it (issue "Table I at CPU scale"):
   :meth:`mshuman.actions.base.ActionRepresentation.encode`; for the latent ``z = E(u)``, for SAR the latent part
   and the per-muscle remainder). Its decoded excitations equal the recorded ones within the latent's
   reconstruction error. The critic learns from them at once (SAC's updates start with the stage).
-* ``relabel-bc``: as ``relabel``, and the new actor is first fitted to those relabelled actions by maximum
-  likelihood under SAC's own squashed Gaussian (behaviour cloning; ``bc_epochs`` passes of Adam at ``bc_lr``), so
-  the stage begins by acting as the first stage did, in the new space, and its first rollouts come from that actor.
+* ``relabel-bc``: as ``relabel``, and the new actor is first fitted by maximum likelihood under SAC's own
+  squashed Gaussian (behaviour cloning; ``bc_epochs`` passes of Adam at ``bc_lr``) to the actions of the first
+  stage's *deterministic* policy on the recorded observations, relabelled the same way (``teacher_excitation``
+  of the recording; a recording without it: the recorded, sampled actions). The sampled actions carry SAC's
+  exploration noise, which a clone of them learns as its mean's error. So the stage begins by acting as the
+  first stage did, in the new space, and its first rollouts come from that actor.
 
 With ``critic_warmup`` > 0 (either mode) the new critic is first fitted to the recorded transitions alone:
 that many gradient steps of SAC's own critic loss (soft TD targets through the target network, the actor
@@ -171,7 +174,10 @@ def hand_over(model, vec, representation, recording: dict, handover, seed: int) 
         obs = tr["obs"]
         if isinstance(vec, VecNormalize):
             obs = vec.normalize_obs(obs)
-        out.update(clone_actor(model, obs, actions, handover.bc_epochs, handover.bc_batch_size, handover.bc_lr,
+        teacher = recording.get("teacher_excitation")
+        targets = actions if teacher is None else relabel(representation, np.asarray(teacher))
+        out["bc_targets"] = "recorded" if teacher is None else "teacher"
+        out.update(clone_actor(model, obs, targets, handover.bc_epochs, handover.bc_batch_size, handover.bc_lr,
                                seed))
         model.policy_warmup = True  # the cloned actor acts from the first step
     if handover.critic_warmup > 0:
