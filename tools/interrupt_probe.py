@@ -100,7 +100,8 @@ def main() -> int:
             first, again = commands(name, d, args.model)
             at = total * (k + 0.5) / args.moments
             r = run(first, interrupt_after=at)
-            lines = [line for line in r["stderr"].splitlines() if line.strip()]
+            lines = [line for line in r["stderr"].splitlines() if line.strip()] or \
+                [line for line in r["stdout"].splitlines() if line.strip()]  # train's own stop prints to stdout
             if name == "train" and lines and "--resume" not in lines[-1]:
                 again = first  # "nothing was written; run the same command again"
             cont = run(again)

@@ -179,3 +179,34 @@ def test_sar_ours_starts_from_tshts_finished_first_stage(tmp_path):
     assert [r for r in json.loads((ours / "eval.json").read_text()) if r["stage"] == "collect"] == first
     assert json.loads((ours / "config.json").read_text())["method"] == "sar-ours"
     assert json.loads((ours / "metrics.json").read_text())["complete"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("how", ["SIGINT", "SIGTERM"])
+def test_a_signal_to_compare_alone_stops_the_running_run_at_a_checkpoint_and_starts_no_other(tmp_path, how):
+    """`kill -INT` or `kill -TERM` of the compare process only (a scheduler, a script): it passes the interrupt to
+    the run in progress, which stops at a checkpoint, and no queued run starts; the same command continues."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "cmp"
+    model = best_model()
+    sets = {**TINY, "collect_steps": 4000, "train_steps": 960, "checkpoint_freq": 48, "eval.freq": 96}
+    cmd = [sys.executable, "-m", "mshuman", "compare", "--tasks", "walk", "--methods", "e2e", "--seeds", "2",
+           "--jobs", "1", "--out", str(out), "--model", model["model"]]
+    cmd += ["--model-dir", model["model_dir"]] if "model_dir" in model else []
+    for k, v in sets.items():
+        cmd += ["--set", f"{k}={json.dumps(v)}"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    first = out / "runs" / "walk-e2e-seed0"
+    deadline = time.time() + 300
+    while not list((first / "train").glob("checkpoints/step_*")) and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.5)
+    os.kill(proc.pid, getattr(signal, how))  # this process alone, not its group
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130 and "Traceback" not in err, err[-2000:]
+    assert "stopped at a checkpoint" in (first / "train.log").read_text()
+    assert not (out / "runs" / "walk-e2e-seed1" / "config.json").exists()  # the queued run never started

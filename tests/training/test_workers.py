@@ -186,3 +186,22 @@ def test_an_exception_inside_a_worker_comes_back_as_its_message():
             vec.step(np.zeros(2, dtype=int))
     vec.close()
     assert not any(p.is_alive() for p in vec.processes)
+
+
+def test_a_worker_starts_with_ctrl_c_ignored_so_an_early_one_prints_nothing():
+    """While a worker process starts, SIGINT and SIGTERM are ignored, and a new process inherits that (across
+    exec, as the spawned worker's interpreter is): a Ctrl-C to the process group during its imports is the main
+    process's alone. The main process's handlers are back afterwards."""
+    import signal
+    import subprocess
+    import sys
+
+    from mshuman.training.workers import interrupts_ignored
+
+    before = signal.getsignal(signal.SIGINT)
+    probe = "import signal, sys; sys.exit(10 + (signal.getsignal(signal.SIGINT) == signal.SIG_IGN))"
+    with interrupts_ignored():
+        inside = subprocess.run([sys.executable, "-c", probe]).returncode
+    outside = subprocess.run([sys.executable, "-c", probe]).returncode
+    assert (inside, outside) == (11, 10)
+    assert signal.getsignal(signal.SIGINT) is before

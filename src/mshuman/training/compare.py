@@ -16,13 +16,14 @@ file system that every node shares (docs/training.md, "Running the grid on a Ray
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import sys
 import time
 import traceback
 from collections.abc import Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -97,10 +98,13 @@ def _worker(config_dict: dict, run_dir: str, deadline: float | None = None) -> d
     never raises."""
     from mshuman.training.runner import resume, train
 
+    import signal
+
     t = time.perf_counter()
     limit = None if deadline is None else deadline - time.time()
     if limit is not None and limit <= 0:
         return {"status": "stopped", "reason": "time limit", "wall_time_s": 0.0}
+    idle_handler = signal.signal(signal.SIGINT, signal.default_int_handler)  # a pool process ignores it when idle
     try:
         if not (Path(run_dir) / "config.json").is_file():
             _branch_from_twin(TrainConfig.from_dict(config_dict), Path(run_dir))
@@ -113,10 +117,22 @@ def _worker(config_dict: dict, run_dir: str, deadline: float | None = None) -> d
                     "wall_time_s": time.perf_counter() - t}
         return {"status": "complete", "max_eval_return": metrics["max_eval_return"],
                 "wall_time_s": time.perf_counter() - t}
+    except KeyboardInterrupt:  # the run said where it stopped (its train.log); the grid stops too
+        return {"status": "stopped", "reason": "interrupt", "wall_time_s": time.perf_counter() - t}
     except Exception as exc:  # noqa: BLE001 - reported in grid.json, the grid goes on
         Path(run_dir).mkdir(parents=True, exist_ok=True)
         (Path(run_dir) / "error.txt").write_text(traceback.format_exc())
         return {"status": "failed", "error": f"{type(exc).__name__}: {exc}", "wall_time_s": time.perf_counter() - t}
+    finally:
+        signal.signal(signal.SIGINT, idle_handler)
+
+
+def _ignore_interrupts() -> None:
+    """A pool process's initializer: SIGINT ignored while it waits for a run (no traceback from an idle one);
+    :func:`_worker` takes it while a run trains."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 # a method whose first stage is another's (the same SAC on the same representation, seed and settings): its
@@ -241,11 +257,70 @@ def run_grid(tasks: list[str], methods: list[str], seeds: list[int], out: str | 
 
 
 def _process_results(todo: list, jobs: int, deadline: float | None = None) -> Iterator[tuple[str, dict]]:
-    """(run name, result of :func:`_worker`) in completion order, ``jobs`` spawned processes at a time."""
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
-        futures = {pool.submit(_worker, cfg.to_dict(), str(d), deadline): name for name, cfg, d in todo}
-        for fut in as_completed(futures):
-            yield futures[fut], fut.result()
+    """(run name, result of :func:`_worker`) in completion order, ``jobs`` spawned processes at a time.
+
+    On Ctrl-C or SIGTERM no further run starts, and the running ones stop at their checkpoints: a Ctrl-C in
+    the terminal reaches them itself (the whole foreground process group gets it); a signal to this process
+    alone (``kill``, a scheduler) is passed on to them as SIGINT, once."""
+    import signal
+
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"), initializer=_ignore_interrupts)
+    futures = {}
+    with _sigterm_interrupts():
+        try:
+            from concurrent.futures import FIRST_COMPLETED, wait
+
+            from mshuman.training.workers import interrupts_ignored
+
+            queue = list(todo)
+            while queue or futures:
+                while queue and len(futures) < jobs:  # no more submitted than run at once: nothing waits queued
+                    name, cfg, d = queue.pop(0)
+                    with interrupts_ignored():  # a new pool process starts (and imports) with Ctrl-C ignored
+                        futures[pool.submit(_worker, cfg.to_dict(), str(d), deadline)] = name
+                finished, _ = wait(futures, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    yield futures.pop(fut), fut.result()
+        except BaseException:  # KeyboardInterrupt, or the caller stopped reading
+            for fut in futures:
+                fut.cancel()
+            if not _terminal_interrupted_group():
+                from multiprocessing import active_children
+
+                for child in active_children():
+                    with contextlib.suppress(OSError):
+                        os.kill(child.pid, signal.SIGINT)
+            raise
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _terminal_interrupted_group() -> bool:
+    """Whether this process's group is its terminal's foreground group (a Ctrl-C there reached every process)."""
+    try:
+        return os.tcgetpgrp(sys.stdin.fileno()) == os.getpgrp()
+    except (OSError, ValueError):
+        return False
+
+
+@contextlib.contextmanager
+def _sigterm_interrupts():
+    """SIGTERM raises KeyboardInterrupt in the main thread inside the block (as Ctrl-C does)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _import_ray():

@@ -29,6 +29,7 @@ workers that cannot answer. A worker whose main process is gone exits quietly.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import time
 from collections.abc import Callable, Sequence
@@ -156,7 +157,8 @@ class WorkerVecEnv(VecEnv):
             remote, work_remote = ctx.Pipe()
             fns = CloudpickleWrapper([env_fns[i] for i in g])
             process = ctx.Process(target=_worker, args=(work_remote, remote, fns, float(spin_s)), daemon=True)
-            process.start()
+            with interrupts_ignored():  # a Ctrl-C while the worker imports is the main process's to handle
+                process.start()
             work_remote.close()
             self.remotes.append(remote)
             self.processes.append(process)
@@ -310,6 +312,26 @@ def _stopped(pid: int) -> bool:
         return False
 
 
+@contextlib.contextmanager
+def interrupts_ignored():
+    """SIGINT and SIGTERM ignored while a worker process starts: the new process inherits the ignored
+    disposition (POSIX keeps it across exec), so a Ctrl-C that reaches the whole process group while the worker
+    is still importing does not print its traceback; the main process stops the run and then ends the workers.
+    Outside the main thread (where Python cannot set handlers) nothing changes."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
 def _signal_name(number: int) -> str:
     import signal
 
@@ -319,4 +341,4 @@ def _signal_name(number: int) -> str:
         return "unknown"
 
 
-__all__ = ["WorkerFailed", "WorkerVecEnv", "split_envs"]
+__all__ = ["WorkerFailed", "WorkerVecEnv", "interrupts_ignored", "split_envs"]
