@@ -80,7 +80,7 @@ def test_env_settings_of_the_evaluation_parse_nested_and_reject_bad_items():
     changed = task_settings(run, ["assist.strength=0", "max_cycles=2", "assist.frequency_hz=3.5"])
     assert changed.env_kwargs == {"assist": {"strength": 0, "frequency_hz": 3.5, "weight_support": 0.2},
                                   "random_start": True, "max_cycles": 2}
-    assert task_settings(TrainConfig(), ["assist.strength=0"]).env_kwargs == {"assist": {"strength": 0}}
+    assert task_settings(TrainConfig(env_kwargs={}), ["assist.strength=0"]).env_kwargs == {"assist": {"strength": 0}}
     with pytest.raises(MshumanError, match="KEY=VALUE"):
         task_settings(run, ["assist.strength"])
 

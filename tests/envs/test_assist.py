@@ -71,7 +71,9 @@ def test_gains_and_applied_wrench(model_name, request):
 def test_harness_holds_the_pelvis_that_falls_without_it(walk_myo):
     free = _zero_steps(walk_myo, 60)
     assert free[-1]["fell"]  # no muscle activity: collapses within 1.2 s
-    env = gym.make("mshuman/Walk-v0", model="myofullbody", assist={"strength": 1.0, "frequency_hz": 4.0})
+    # the earlier 0.5 rad tracking limit: passive limbs hang away from the reference while the harness holds on
+    env = gym.make("mshuman/Walk-v0", model="myofullbody", assist={"strength": 1.0, "frequency_hz": 4.0},
+                   termination={"max_tracking_rms": 0.5})
     held = _zero_steps(env, 60)
     heights = [i["tracking_error"]["pelvis_height"] / i["tracking_error"]["reference_pelvis_height"] for i in held]
     assert len(held) > len(free) and min(heights) > 0.9

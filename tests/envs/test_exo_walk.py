@@ -41,8 +41,9 @@ def test_layout_and_joint_groups(exo_ms):
                                            "deviation", "flexion")}
 
 
-def test_reward_matches_a_hand_computation(exo_ms):
+def test_reward_matches_a_hand_computation(exo_ms, monkeypatch):
     u = exo_ms.unwrapped
+    monkeypatch.setattr(u.config.termination, "max_tracking_rms", 0.5)  # random excitations: no early end here
     m, d = u.model, u.data
     exo_ms.reset(seed=11)
     rng = np.random.default_rng(1)
@@ -63,8 +64,9 @@ def test_reward_matches_a_hand_computation(exo_ms):
         np.testing.assert_allclose(u.obs_dict()["bandage_elongation"], stretch / 0.01, rtol=1e-5, atol=1e-6)
 
 
-def test_pid_tracks_the_reference_and_drags_the_passive_legs(exo_ms):
+def test_pid_tracks_the_reference_and_drags_the_passive_legs(exo_ms, monkeypatch):
     u = exo_ms.unwrapped
+    monkeypatch.setattr(u.config.termination, "max_tracking_rms", 0.5)  # the passive legs drift from the reference
     gravity = u.model.opt.gravity.copy()
     u.model.opt.gravity[:] = 0.0  # the passive human would fall; without gravity the exo carries its legs
     try:

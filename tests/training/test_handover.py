@@ -227,3 +227,33 @@ def test_a_tsht_run_whose_second_stage_starts_from_the_recording(tmp_path, mode)
         assert info["nll_after"] < info["nll_before"] and info["bc_targets"] == "teacher"
     assert ("critic_loss_last" in info) == (warmup > 0)
     assert "starts from the first stage's recording" in (run / "train.log").read_text()
+
+
+def test_updates_leave_the_actor_as_it_is_until_the_delay_has_passed():
+    """actor_frozen_until: before that env step SAC's updates change the critic only; after it, the actor too."""
+    import torch
+
+    from mshuman.training.algorithms import TimedSAC
+
+    class Obs(gym.Env):
+        observation_space = gym.spaces.Box(-1, 1, (3,), np.float32)
+        action_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+
+        def reset(self, *, seed=None, options=None):
+            return np.zeros(3, np.float32), {}
+
+        def step(self, action):
+            return np.full(3, 0.5, np.float32), float(action[0]), False, False, {}
+
+    torch.manual_seed(0)
+    model = TimedSAC("MlpPolicy", Obs(), policy_kwargs={"net_arch": [16]}, seed=0, device="cpu", learning_starts=10,
+                     batch_size=8)
+    model.actor_frozen_until = 60
+    model.learn(50)
+    actor = [p.detach().clone() for p in model.actor.parameters()]
+    critic = [p.detach().clone() for p in model.critic.parameters()]
+    model.learn(5, reset_num_timesteps=False)  # steps 51-55: still frozen
+    assert all(torch.equal(a, b) for a, b in zip(actor, model.actor.parameters()))
+    assert not all(torch.equal(a, b) for a, b in zip(critic, model.critic.parameters()))
+    model.learn(20, reset_num_timesteps=False)  # past 60
+    assert not all(torch.equal(a, b) for a, b in zip(actor, model.actor.parameters()))

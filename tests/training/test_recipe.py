@@ -21,7 +21,7 @@ def test_one_gradient_step_per_k_env_steps_whatever_the_envs(k, n_envs, schedule
 
 
 def test_without_k_the_sb3_fields_are_used_and_bad_k_is_named():
-    cfg = apply_overrides(TrainConfig(), {"n_envs": 2, "sac.train_freq": 4, "sac.gradient_steps": 3})
+    cfg = apply_overrides(preset("legacy"), {"n_envs": 2, "sac.train_freq": 4, "sac.gradient_steps": 3})  # no k
     assert cfg.update_schedule() == (4, 3) and cfg.update_to_data_ratio == pytest.approx(3 / 8)
     with pytest.raises(MshumanError, match="env_steps_per_update = 3 must be a multiple or a divisor of n_envs = 2"):
         apply_overrides(TrainConfig(), {"n_envs": 2, "sac.env_steps_per_update": 3}).validate()
@@ -50,14 +50,14 @@ def test_linear_learning_rate_falls_to_zero_over_the_stage():
     cfg = apply_overrides(TrainConfig(), {"sac.learning_rate": 1e-3, "sac.lr_schedule": "linear"})
     lr = learning_rate(cfg.sac)
     assert [lr(p) for p in (1.0, 0.5, 0.0)] == pytest.approx([1e-3, 5e-4, 0.0])  # SB3: progress remaining 1 -> 0
-    assert learning_rate(TrainConfig().sac) == pytest.approx(3e-4)
+    assert learning_rate(preset("legacy").sac) == pytest.approx(3e-4)  # constant
 
 
 def test_presets_carry_the_recipe_and_the_defaults_the_old_setup():
-    old = TrainConfig()
+    old = preset("legacy")
     assert (old.action_mapping, old.normalize_obs, old.sac.ent_coef, old.sac.lr_schedule) == \
         ("affine", False, "auto", "constant")
-    assert old.env_kwargs == {}  # the task's own termination (0.5 rad RMS)
+    assert old.env_kwargs == {"termination": {"max_tracking_rms": 0.5}}  # the task's termination of earlier versions
     for name in ("paper", "quick"):
         cfg = preset(name, "walk", "tsht")
         assert cfg.action_mapping == "sigmoid" and cfg.normalize_obs and cfg.normalize_clip == 10.0
@@ -110,7 +110,7 @@ def test_normalisation_statistics_are_saved_restored_and_applied_as_vecnormalize
     assert np.allclose(normalize(obs), expected) and normalize(obs)[1] == 5.0
     again = wrap_normalizer(DummyVecEnv([_Counter]), cfg, tmp_path)  # resume: the statistics go on
     assert again.obs_rms.count == pytest.approx(vec.obs_rms.count) and np.allclose(again.obs_rms.var, vec.obs_rms.var)
-    assert wrap_normalizer(DummyVecEnv([_Counter]), TrainConfig()).__class__ is DummyVecEnv  # off: untouched
+    assert wrap_normalizer(DummyVecEnv([_Counter]), preset("legacy")).__class__ is DummyVecEnv  # off: untouched
     assert load_normalizer(tmp_path / "none", False)(obs) is obs  # a run without normalisation: the identity
     with pytest.raises(MshumanError, match="vecnormalize.pkl is missing: the observation statistics"):
         load_normalizer(tmp_path / "none", True)  # a run with it, the file gone: refused, never used without

@@ -18,7 +18,8 @@ def register(sub) -> None:
     p.add_argument("--task", default="walk", choices=list(TASKS))
     p.add_argument("--method", default="tsht", choices=list(METHODS))
     p.add_argument("--preset", default="paper", choices=list(PRESETS),
-                   help="paper: the paper's settings (M = 15M, N = 20M on walk); quick: minutes on a laptop CPU")
+                   help="paper: the paper's settings (M = 15M, N = 20M on walk); quick: minutes on a laptop CPU; "
+                        "cpu-table: Table I on the legs model at 300k + 300k; legacy: the defaults of earlier versions")
     p.add_argument("--collect-steps", type=int, default=None, metavar="M", help="first-stage env steps")
     p.add_argument("--train-steps", type=int, default=None, metavar="N", help="second-stage env steps")
     p.add_argument("--latent-dim", type=int, default=None, metavar="D", help="latent dimension d (paper: 50)")

@@ -44,12 +44,17 @@ class ExoReward:
     w_c: float = 5e-2  # interaction (bandage) force penalty, 1/N
 
 
+# rad: the tracking limit that ends an episode (the learning recipe's; 0.5, the earlier default, let a fall run on
+# for many steps, and a policy then learnt from states it could not recover from: docs/training.md)
+MAX_TRACKING_RMS = 0.15
+
+
 @dataclass
 class Termination:
     """When an episode ends early (terminated) or is cut (truncated: ``max_cycles`` of the task)."""
 
     fall_height_fraction: float = 0.75  # fall: pelvis height below this fraction of the reference's
-    max_tracking_rms: float = 0.5  # fall: RMS error of the tracked joints above this (rad)
+    max_tracking_rms: float = MAX_TRACKING_RMS  # fall: RMS error of the tracked joints above this (rad; MAX_TRACKING_RMS)
     max_qvel: float = 1e3  # divergence: any |qvel| above this (rad/s or m/s), or non-finite state
 
 

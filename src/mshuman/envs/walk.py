@@ -66,7 +66,7 @@ class WalkEnv(MuscleEnv):
 
     ## Episode end
     * terminated, fall: pelvis height below ``fall_height_fraction`` (0.75) of the reference's, or the RMS
-      error of q above ``max_tracking_rms`` (0.5 rad) (``info["fell"]``);
+      error of q above ``max_tracking_rms`` (0.15 rad) (``info["fell"]``);
     * terminated, divergence: non-finite state, |q̇| > ``max_qvel`` or a MuJoCo bad-state warning
       (``info["diverged"] = True``, reward 0; the env resets cleanly);
     * truncated: after ``max_cycles`` (5) reference cycles.

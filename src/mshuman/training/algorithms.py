@@ -50,6 +50,7 @@ class Timed:
         self._deferred: tuple | None = None  # (args, kwargs) of the update due, run during the next step
         self._serial_next = False
         self.policy_warmup = False  # the steps before learning_starts act with the policy, not uniformly at random
+        self.actor_frozen_until = 0  # env step (num_timesteps) before which updates leave the actor as it is
         super().__init__(*args, **kwargs)
 
     # ---- updates ----------------------------------------------------------------------------------------
@@ -89,8 +90,13 @@ class Timed:
         self._update(*args, **kwargs)
 
     def _update(self, *args, **kwargs) -> None:
-        """SB3's ``train`` on ``update_threads`` threads, timed, then ``after_update``."""
+        """SB3's ``train`` on ``update_threads`` threads, timed, then ``after_update``. Before step
+        ``actor_frozen_until`` the actor's parameters take no gradient (SB3's actor step then changes nothing:
+        Adam skips parameters without one), so only the critic and the entropy coefficient learn."""
         t = time.perf_counter()
+        frozen = self.num_timesteps < self.actor_frozen_until
+        for param in self.actor.parameters():
+            param.requires_grad_(not frozen)
         if self.update_threads:
             import torch
 

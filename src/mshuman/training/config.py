@@ -1,15 +1,17 @@
-"""Training configuration: plain dataclasses, three presets (``paper``, ``quick``, ``cpu-table``), overrides by name.
+"""Training configuration: plain dataclasses, four presets (``paper``, ``quick``, ``cpu-table``, ``legacy``), overrides by name.
 
 A run's whole configuration is one :class:`TrainConfig`; ``mshuman train`` writes it, resolved, to the run
 directory (``config.json``), and ``--resume`` reads it back. Change anything with ``--set key=value``
 (dotted names for nested fields: ``--set sac.batch_size=128``) or the named options of ``mshuman train``.
 
-Both presets use the *learning recipe* (:data:`RECIPE`, docs/training.md says where each choice comes from):
-sigmoid action -> excitation mapping, running observation normalisation (SB3 ``VecNormalize``, clip 10),
-early termination once the tracked joints' RMS error exceeds 0.15 rad, SAC's entropy coefficient learnt from
-0.1, and the update-to-data ratio given per env step (``sac.env_steps_per_update``). The dataclass defaults
-(``TrainConfig()``) are the setup of earlier versions (affine mapping, fixed observation scaling only, the
-task's 0.5 rad termination, SB3's α = 1 start), so every old run is reproducible by setting.
+The dataclass defaults are the ``paper`` preset on Walk (``TrainConfig() == preset("paper")``), and every
+preset but ``legacy`` uses the *learning recipe* (docs/training.md says where each choice comes from): sigmoid
+action -> excitation mapping, running observation normalisation (SB3 ``VecNormalize``, clip 10), early
+termination once the tracked joints' RMS error exceeds the task's 0.15 rad
+(:data:`mshuman.envs.config.MAX_TRACKING_RMS`, written into ``env_kwargs`` so a run's file says it), SAC's
+entropy coefficient learnt from 0.1, a learning rate decaying linearly, and the update-to-data ratio given per
+env step (``sac.env_steps_per_update``). ``legacy`` is the setup of earlier versions (affine mapping, fixed
+observation scaling only, a 0.5 rad termination, SB3's α = 1 start, constant learning rate 3e-4, one env).
 
 Presets (:func:`preset`):
 
@@ -33,6 +35,8 @@ Presets (:func:`preset`):
   every method and task; the paper's d = 50, fitted on the recorded excitations (a 20-d latent cannot carry
   the walking first stage's excitations: docs/training.md, "The second stage from a walking first stage").
 
+* ``legacy`` — the defaults of earlier versions (above), so a run made with them is reproducible by name.
+
 Units: steps are environment (control) steps, summed over parallel envs (SB3's ``num_timesteps``); a stage's
 budget is rounded up to whole rollouts of ``train_freq * n_envs`` steps.
 """
@@ -47,27 +51,29 @@ from pathlib import Path
 from typing import Any
 
 from mshuman.envs import TASKS
+from mshuman.envs.config import MAX_TRACKING_RMS
 from mshuman.errors import MshumanError
 from mshuman.settings import AT_LEAST_ONE, FRACTION, NON_NEGATIVE, POSITIVE, check_fields
 
-PRESETS = ("paper", "quick", "cpu-table")
+PRESETS = ("paper", "quick", "cpu-table", "legacy")
 VEC_ENVS = ("dummy", "subproc", "workers", "warp")  # how the training envs run (mshuman.training.envs.RunEnvs)
 LR_SCHEDULES = ("constant", "linear")
 
 
 @dataclass
 class SacConfig:
-    """SAC hyper-parameters with stable-baselines3's names; the defaults are SB3's SAC defaults.
+    """SAC hyper-parameters with stable-baselines3's names; the defaults are the ``paper`` preset's on Walk (SB3's
+    own SAC defaults where the paper and the recipe say nothing: buffer, batch, tau, gamma, learning start).
 
     The update-to-data ratio is ``gradient_steps / (train_freq * n_envs)`` gradient steps per env step; with
     ``env_steps_per_update = k`` set, it is 1/k whatever ``n_envs`` is (:meth:`TrainConfig.update_schedule`
     derives SB3's ``train_freq`` and ``gradient_steps``, and ``train_freq``/``gradient_steps`` are ignored).
     """
 
-    net_arch_pi: list[int] = field(default_factory=lambda: [256, 256])  # policy MLP hidden widths
-    net_arch_qf: list[int] = field(default_factory=lambda: [256, 256])  # Q-function MLP hidden widths
-    learning_rate: float = 3e-4
-    lr_schedule: str = "constant"  # constant | linear (learning_rate -> 0 over each stage, SB3 LinearSchedule)
+    net_arch_pi: list[int] = field(default_factory=lambda: [512, 300])  # policy MLP hidden widths
+    net_arch_qf: list[int] = field(default_factory=lambda: [512, 300])  # Q-function MLP hidden widths
+    learning_rate: float = 5e-4
+    lr_schedule: str = "linear"  # constant | linear (learning_rate -> 0 over each stage, SB3 LinearSchedule)
     buffer_size: int = 1_000_000  # transitions; capped at the stage's step budget (same behaviour, less memory)
     learning_starts: int = 100  # env steps of uniform random actions before the first update
     batch_size: int = 256
@@ -75,8 +81,8 @@ class SacConfig:
     gamma: float = 0.99
     train_freq: int = 1  # vec-env steps between updates
     gradient_steps: int = 1  # gradient steps per update (-1: as many as env steps collected)
-    env_steps_per_update: int | None = None  # k: one gradient step per k env steps (all envs); None: as above
-    ent_coef: str | float = "auto"  # "auto" (learnt, from 1), "auto_0.1" (learnt, from 0.1) or a fixed value
+    env_steps_per_update: int | None = 64  # k: one gradient step per k env steps (all envs); None: as above
+    ent_coef: str | float = "auto_0.1"  # "auto" (learnt, from 1), "auto_0.1" (learnt, from 0.1) or a fixed value
     matmul_dtype: str = "float32"  # float32 | bfloat16: the hidden layers' products (mshuman.training.policies)
 
 
@@ -120,6 +126,7 @@ class HandoverConfig:
     bc_batch_size: int = 256
     bc_lr: float = 1e-3
     critic_warmup: int = 0  # gradient steps of the critic alone on the recorded transitions (0: none)
+    actor_delay: int = 0  # env steps of the stage during which SAC's updates leave the (cloned) actor as it is
 
 
 @dataclass
@@ -145,9 +152,10 @@ class TrainConfig:
     model_file: str | None = None
     model_dir: str | None = None
     env_id: str | None = None  # Gymnasium id; None: the task's (TASKS)
-    env_kwargs: dict[str, Any] = field(default_factory=dict)  # extra gymnasium.make keywords (task config fields)
-    n_envs: int = 1  # parallel environments
-    vec_env: str = "dummy"  # dummy (one process) | subproc (SB3, one process per env) | workers (n_envs envs on
+    env_kwargs: dict[str, Any] = field(  # extra gymnasium.make keywords (task config fields)
+        default_factory=lambda: {"termination": {"max_tracking_rms": MAX_TRACKING_RMS}})
+    n_envs: int = 64  # parallel environments
+    vec_env: str = "workers"  # dummy (one process) | subproc (SB3, one process per env) | workers (n_envs envs on
     # n_workers processes, mshuman.training.workers) | warp (n_envs worlds, MuJoCo Warp)
     n_workers: int = 0  # worker processes of vec_env = workers (0: one per free CPU core, at most n_envs); speed only
     warp_device: str = "cuda"  # Warp device of vec_env = warp: cuda | cuda:N | cpu (Warp's CPU device, slow)
@@ -159,8 +167,8 @@ class TrainConfig:
     # 0: one per free CPU core)
     overlap_updates: bool = False  # vec_env = workers: each SAC update runs while the workers compute the next vector
     # step (the actions one update behind; mshuman.training.algorithms.Timed); False: SB3's sample-then-update turns
-    action_mapping: str = "affine"  # per-muscle/cluster action -> excitation: affine (a+1)/2 | sigmoid 5(a-0.5)
-    normalize_obs: bool = False  # running mean/std observation normalisation (SB3 VecNormalize), per stage
+    action_mapping: str = "sigmoid"  # per-muscle/cluster action -> excitation: affine (a+1)/2 | sigmoid 5(a-0.5)
+    normalize_obs: bool = True  # running mean/std observation normalisation (SB3 VecNormalize), per stage
     normalize_clip: float = 10.0  # VecNormalize's clip of the normalised observation
     sac: SacConfig = field(default_factory=SacConfig)
     latent: LatentConfig = field(default_factory=LatentConfig)
@@ -363,7 +371,7 @@ BOUNDS: dict[str, dict[str, tuple]] = {
                      "ae_val_fraction": (0.0, 1.0, False, True), "ae_max_seconds": POSITIVE},
     "RecordConfig": {"steps": AT_LEAST_ONE, "percentile": (0.0, 100.0, False, True)},
     "HandoverConfig": {"bc_epochs": NON_NEGATIVE, "bc_batch_size": AT_LEAST_ONE, "bc_lr": POSITIVE,
-                       "critic_warmup": NON_NEGATIVE},
+                       "critic_warmup": NON_NEGATIVE, "actor_delay": NON_NEGATIVE},
     "EvalConfig": {"freq": AT_LEAST_ONE, "episodes": AT_LEAST_ONE},
 }
 
@@ -399,36 +407,38 @@ def valid_ent_coef(value) -> bool:
 
 
 # ---- presets -----------------------------------------------------------------------------------------
-# The learning recipe shared by both presets (module docstring; docs/training.md gives each choice's source).
-RECIPE_TRACKING_RMS = 0.15  # rad: early termination (the task's default, 0.5 rad, lets a fall run on)
-RECIPE = {"action_mapping": "sigmoid", "normalize_obs": True, "normalize_clip": 10.0,
-          "env_kwargs": {"termination": {"max_tracking_rms": RECIPE_TRACKING_RMS}}}
+# The learning recipe of every preset but legacy (module docstring; docs/training.md gives each choice's source):
+# the dataclass defaults, spelt here for the presets that build their own SAC settings.
 RECIPE_SAC = {"ent_coef": "auto_0.1", "lr_schedule": "linear"}
+LEGACY_TRACKING_RMS = 0.5  # rad: the task's termination of earlier versions (it lets a fall run on)
 
 
 def preset(name: str, task: str = "walk", method: str = "tsht") -> TrainConfig:
-    """The ``paper`` or ``quick`` configuration of ``method`` on ``task`` (module docstring)."""
+    """The named configuration of ``method`` on ``task`` (module docstring)."""
     if name not in PRESETS:
         raise MshumanError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
     if task not in TASKS:
         raise MshumanError(f"unknown task {task!r}; choose one of {', '.join(TASKS)}")
-    recipe = json.loads(json.dumps(RECIPE))  # a fresh copy of the nested tables
     if name == "paper":
         m, n = TASKS[task].paper_steps
-        net = TASKS[task].paper_net
-        return TrainConfig(task=task, method=method, preset=name, collect_steps=m, train_steps=n,
-                           n_envs=64, vec_env="workers",
-                           sac=SacConfig(net_arch_pi=list(net), net_arch_qf=list(net), learning_rate=5e-4,
-                                         env_steps_per_update=64, **RECIPE_SAC),
-                           latent=LatentConfig(dim=50), **recipe)
+        net = list(TASKS[task].paper_net)
+        cfg = TrainConfig(task=task, method=method, collect_steps=m, train_steps=n)
+        cfg.sac.net_arch_pi, cfg.sac.net_arch_qf = net, list(net)
+        return cfg
     if name == "cpu-table":
-        recipe["env_kwargs"]["max_cycles"] = 18
+        quick = preset("quick", task, method)
         return dataclasses.replace(
-            preset("quick", task, method), preset=name, model="ms-human-700-locomotion", collect_steps=300_000,
-            train_steps=300_000, n_envs=4, env_kwargs=recipe["env_kwargs"], eval=EvalConfig(freq=25_000, episodes=5),
+            quick, preset=name, model="ms-human-700-locomotion", collect_steps=300_000, train_steps=300_000,
+            n_envs=4, env_kwargs={**quick.env_kwargs, "max_cycles": 18}, eval=EvalConfig(freq=25_000, episodes=5),
             record=RecordConfig(steps=50_000, percentile=50.0), checkpoint_freq=50_000,
-            latent=dataclasses.replace(preset("quick", task, method).latent, dim=50, fit_on="excitation"),
-            sac=dataclasses.replace(preset("quick", task, method).sac, env_steps_per_update=16))
+            latent=dataclasses.replace(quick.latent, dim=50, fit_on="excitation"),
+            sac=dataclasses.replace(quick.sac, env_steps_per_update=16))
+    if name == "legacy":
+        return TrainConfig(
+            task=task, method=method, preset=name, n_envs=1, vec_env="dummy", action_mapping="affine",
+            normalize_obs=False, env_kwargs={"termination": {"max_tracking_rms": LEGACY_TRACKING_RMS}},
+            sac=SacConfig(net_arch_pi=[256, 256], net_arch_qf=[256, 256], learning_rate=3e-4,
+                          lr_schedule="constant", env_steps_per_update=None, ent_coef="auto"))
     return TrainConfig(
         task=task, method=method, preset=name, collect_steps=40_000, train_steps=20_000, device="cpu",
         n_envs=2, vec_env="workers",
@@ -437,7 +447,7 @@ def preset(name: str, task: str = "walk", method: str = "tsht") -> TrainConfig:
         latent=LatentConfig(dim=20, ae_max_epochs=200, ae_patience=10, ae_max_seconds=30.0),
         record=RecordConfig(steps=10_000, percentile=50.0),
         eval=EvalConfig(freq=5000, episodes=5),
-        checkpoint_freq=20_000, torch_threads=1, update_threads=0, **recipe,
+        checkpoint_freq=20_000, torch_threads=1, update_threads=0,
     )
 
 

@@ -21,7 +21,8 @@ the episode ended. Two ways to use it (issue "Table I at CPU scale"):
 With ``critic_warmup`` > 0 (either mode) the new critic is first fitted to the recorded transitions alone:
 that many gradient steps of SAC's own critic loss (soft TD targets through the target network, the actor
 and the entropy coefficient held fixed, :func:`warm_up_critic`), so the first actor updates follow a critic
-that has seen the data instead of a random one.
+that has seen the data instead of a random one. With ``actor_delay`` > 0 the stage's own SAC updates leave
+the actor as it is for that many env steps: the critic first learns from the actor's own rollouts.
 
 Both start the second stage's observation statistics from the first stage's (the recorded observations are
 the first stage's distribution). The transitions come from the record step, which the stage budgets leave
@@ -182,6 +183,7 @@ def hand_over(model, vec, representation, recording: dict, handover, seed: int) 
         model.policy_warmup = True  # the cloned actor acts from the first step
     if handover.critic_warmup > 0:
         out.update(warm_up_critic(model, handover.critic_warmup, model.batch_size))
+    model.actor_frozen_until = int(handover.actor_delay)
     return out
 
 

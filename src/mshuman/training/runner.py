@@ -548,7 +548,9 @@ class _Trainer:
                             f"mean |action error| {info['action_mae_after']:.3f})" if "nll_after" in info else "")
                          + (f", critic warmed up for {cfg.handover.critic_warmup} gradient steps (loss "
                             f"{info['critic_loss_first']:.3g} -> {info['critic_loss_last']:.3g})"
-                            if "critic_loss_last" in info else ""))
+                            if "critic_loss_last" in info else "")
+                         + (f", the actor held for the first {cfg.handover.actor_delay} env steps"
+                            if cfg.handover.actor_delay else ""))
             episodes_before = int(self.state["episodes"])
             self.evals = [r for r in self.evals if r["stage"] != stage.name]  # rows of a killed, uncheckpointed try
             self.say(f"{stage.name}: SAC on '{stage.representation}' ({model.action_space.shape[0]} actions, "

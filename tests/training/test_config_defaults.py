@@ -1,0 +1,46 @@
+"""The config's defaults are the recipe: ``TrainConfig()`` is the paper preset, the termination has one default,
+and the presets are what they were when the grid in progress began (tests/data/presets-404b10f.json, written by
+404b10f): a run resumed across a change of defaults keeps its configuration."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from mshuman.envs import TASKS
+from mshuman.envs.config import MAX_TRACKING_RMS, Termination
+from mshuman.training.config import TrainConfig, preset
+from mshuman.training.methods import METHODS
+
+SNAPSHOT = json.loads((Path(__file__).resolve().parents[1] / "data" / "presets-404b10f.json").read_text())
+
+
+def test_the_defaults_are_the_paper_preset_on_walk():
+    assert TrainConfig().to_dict() == preset("paper", "walk", "tsht").to_dict()
+    cfg = TrainConfig()
+    assert (cfg.action_mapping, cfg.normalize_obs, cfg.sac.ent_coef, cfg.sac.lr_schedule) == \
+        ("sigmoid", True, "auto_0.1", "linear")
+
+
+def test_the_termination_has_one_default():
+    assert Termination().max_tracking_rms == MAX_TRACKING_RMS == 0.15
+    for name in ("paper", "quick", "cpu-table"):
+        assert preset(name).env_kwargs["termination"]["max_tracking_rms"] == MAX_TRACKING_RMS
+
+
+@pytest.mark.parametrize("name", ["paper", "quick", "cpu-table"])
+def test_the_presets_are_unchanged(name):
+    for task in TASKS:
+        for method in METHODS:
+            assert preset(name, task, method).to_dict() == SNAPSHOT[f"{name}/{task}/{method}"], (name, task, method)
+
+
+def test_legacy_is_the_setup_of_earlier_versions():
+    """The earlier dataclass defaults, with the task's earlier 0.5 rad termination written out."""
+    old = dict(SNAPSHOT["TrainConfig()"])
+    legacy = preset("legacy").to_dict()
+    assert legacy.pop("preset") == "legacy" and old.pop("preset") == "paper"
+    assert legacy.pop("env_kwargs") == {"termination": {"max_tracking_rms": 0.5}} and old.pop("env_kwargs") == {}
+    assert legacy == old
