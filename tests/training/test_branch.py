@@ -9,7 +9,7 @@ import pytest
 
 from mshuman.errors import MshumanError
 from mshuman.training.branch import branch_config, branch_run
-from mshuman.training.config import preset
+from mshuman.training.config import apply_overrides, preset
 
 
 def test_second_stage_settings_may_change():
@@ -27,6 +27,15 @@ def test_second_stage_settings_may_change():
 def test_a_setting_of_the_first_stage_is_refused(change, named):
     with pytest.raises(MshumanError, match=named):
         branch_config(preset("quick", "walk", "tsht"), [change])
+
+
+def test_the_critics_kind_is_kept_because_the_first_stage_was_built_with_it():
+    with pytest.raises(MshumanError, match="handover.critic 'carry': the first stage was trained with 'new'"):
+        branch_config(preset("quick", "walk", "tsht"), ['handover.critic="carry"'])
+    src = apply_overrides(preset("quick", "walk", "tsht"), ['handover.critic="carry"'])
+    assert branch_config(src, ['handover.mode="relabel-bc"']).handover.critic == "carry"
+    with pytest.raises(MshumanError, match="keep handover.critic as it was"):
+        branch_config(src, ['handover.critic="new"'])
 
 
 def test_a_method_with_another_first_stage_is_refused():

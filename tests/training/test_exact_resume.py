@@ -23,11 +23,16 @@ def _evals(run):
 WORKERS = {"vec_env": "workers", "n_envs": 4, "n_workers": 2, "sac.env_steps_per_update": 8}  # 2 envs per worker
 
 
+CARRY = {"handover.mode": "relabel-bc", "handover.critic": "carry"}  # critics over excitations, carried
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("method, envs", [("e2e", {}), ("tsht", {}), ("e2e", WORKERS),
-                                          ("e2e", {**WORKERS, "overlap_updates": True})],
-                         ids=["e2e", "tsht", "e2e-workers", "e2e-overlapped-updates"])
-def test_resume_after_a_kill_gives_the_uninterrupted_evaluations(tmp_path, monkeypatch, method, envs):
+@pytest.mark.parametrize("method, envs, die_in", [("e2e", {}, "train"), ("tsht", {}, "collect"),
+                                                  ("e2e", WORKERS, "train"),
+                                                  ("e2e", {**WORKERS, "overlap_updates": True}, "train"),
+                                                  ("tsht", CARRY, "train")],
+                         ids=["e2e", "tsht", "e2e-workers", "e2e-overlapped-updates", "tsht-carried-critic"])
+def test_resume_after_a_kill_gives_the_uninterrupted_evaluations(tmp_path, monkeypatch, method, envs, die_in):
     cfg = tiny_config("walk", method, checkpoint_freq=48, **{"eval.freq": 48}, **envs)
     whole = train(cfg, tmp_path / "whole", progress=False)
     save = RunDirectory.save_checkpoint
@@ -35,8 +40,9 @@ def test_resume_after_a_kill_gives_the_uninterrupted_evaluations(tmp_path, monke
 
     def save_then_die(self, stage, step, *args, **kwargs):
         out = save(self, stage, step, *args, **kwargs)
-        calls.append(step)
-        if len(calls) == 2:  # the second checkpoint of the first stage: after learning has started
+        if stage == die_in:
+            calls.append(step)
+        if len(calls) == 2:  # the stage's second checkpoint: after learning has started
             raise Killed
         return out
 

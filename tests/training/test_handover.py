@@ -204,8 +204,8 @@ def test_the_critic_warm_up_fits_the_soft_td_targets_and_leaves_the_actor():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("mode", ["relabel", "relabel-bc"])
-def test_a_tsht_run_whose_second_stage_starts_from_the_recording(tmp_path, mode):
+@pytest.mark.parametrize("mode,critic", [("relabel", "new"), ("relabel-bc", "new"), ("relabel-bc", "carry")])
+def test_a_tsht_run_whose_second_stage_starts_from_the_recording(tmp_path, mode, critic):
     import json
 
     from training_helpers import tiny_config
@@ -214,8 +214,8 @@ def test_a_tsht_run_whose_second_stage_starts_from_the_recording(tmp_path, mode)
 
     run = tmp_path / "run"
     warmup = 10 if mode == "relabel-bc" else 0
-    metrics = train(tiny_config("walk", "tsht", **{"handover.mode": mode, "handover.critic_warmup": warmup}), run,
-                    progress=False)
+    metrics = train(tiny_config("walk", "tsht", **{"handover.mode": mode, "handover.critic_warmup": warmup,
+                                                   "handover.critic": critic}), run, progress=False)
     assert metrics["complete"]
     progress = json.loads((run / "progress.json").read_text())
     info = progress["handover"]["train"]
@@ -227,6 +227,15 @@ def test_a_tsht_run_whose_second_stage_starts_from_the_recording(tmp_path, mode)
         assert info["nll_after"] < info["nll_before"] and info["bc_targets"] == "teacher"
     assert ("critic_loss_last" in info) == (warmup > 0)
     assert "starts from the first stage's recording" in (run / "train.log").read_text()
+    assert ("train_critic" in progress["handover"]) == (critic == "carry")
+    if critic == "carry":  # both stages' critics judge the task's excitations
+        from stable_baselines3.common.save_util import load_from_zip_file
+
+        for stage in ("collect", "train"):
+            data, params, _ = load_from_zip_file(str(run / stage / "model.zip"))
+            n = data["policy_kwargs"]["critic_excitations"]
+            assert n == len(json.loads((run / "train" / "representation" / "representation.json").read_text())["muscle_names"])
+            assert params["policy"]["critic.qf0.0.weight"].shape[1] == data["observation_space"].shape[0] + n
 
 
 def test_updates_leave_the_actor_as_it_is_until_the_delay_has_passed():
@@ -257,3 +266,92 @@ def test_updates_leave_the_actor_as_it_is_until_the_delay_has_passed():
     assert not all(torch.equal(a, b) for a, b in zip(critic, model.critic.parameters()))
     model.learn(20, reset_num_timesteps=False)  # past 60
     assert not all(torch.equal(a, b) for a, b in zip(actor, model.actor.parameters()))
+
+
+# ---- critics over excitations, carried from the first stage (handover.critic = carry) ----------------------
+def _excitation_sac(rep, seed=0):
+    """A TimedSAC over ``rep`` (an action representation of the stand-in task) whose critics judge excitations."""
+    import torch
+
+    from mshuman.training.algorithms import TimedSAC
+    from mshuman.training.policies import MlpPolicy, attach_excitation_map
+
+    torch.manual_seed(seed)
+    model = TimedSAC(MlpPolicy, rep, policy_kwargs={"net_arch": [16, 16], "critic_excitations": rep.n_muscles},
+                     seed=seed, device="cpu", buffer_size=256)
+    attach_excitation_map(model, rep)
+    return model
+
+
+def test_an_excitation_critic_judges_the_decoded_excitations_and_passes_the_gradient_to_the_action():
+    import torch
+
+    env = StandInTask()
+    u = _excitations(n=env.n_muscles)
+    rep = LatentActions(env, fit_latent(u, "pca-ica", dim=4, seed=0))
+    model = _excitation_sac(rep)
+    obs = torch.as_tensor(np.random.default_rng(0).uniform(-1, 1, (8, 3)), dtype=torch.float32)
+    z = torch.tensor(np.random.default_rng(1).uniform(-0.5, 0.5, (8, 4)), dtype=torch.float32, requires_grad=True)
+    q1, _ = model.critic(obs, z)
+    excitation = torch.as_tensor(rep.decode(z.detach().numpy().astype(np.float64)), dtype=torch.float32)
+    by_hand = model.critic.qf0(torch.cat([obs, 2 * excitation - 1], dim=1))  # the Q-network on 2u - 1
+    torch.testing.assert_close(q1, by_hand, atol=1e-5, rtol=1e-5)
+    assert model.critic.qf0[0].in_features == 3 + env.n_muscles
+    q1.sum().backward()
+    assert z.grad is not None and float(z.grad.abs().sum()) > 0  # the actor's loss reaches it through decode
+
+
+def test_an_excitation_critic_without_its_representation_says_so():
+    import torch
+
+    env = StandInTask()
+    model = _excitation_sac(MuscleActions(env))
+    model.critic.__dict__.pop("decode")
+    with pytest.raises(MshumanError, match="judges muscle excitations"):
+        model.critic(torch.zeros(1, 3), torch.zeros(1, env.n_muscles))
+    other = LatentActions(env, fit_latent(_excitations(n=env.n_muscles), "pca-ica", dim=4, seed=0))
+    from mshuman.training.policies import attach_excitation_map
+
+    with pytest.raises(MshumanError, match="load the stage with its own representation"):
+        attach_excitation_map(model, other)
+
+
+def test_the_carried_critic_rates_the_same_excitations_the_same_in_the_new_action_space(tmp_path):
+    """The second stage (latent actions) starts with the first stage's critics (muscle actions): for every
+    latent action z its Q equals the first critic's Q of the muscle action with the same excitations."""
+    import torch
+
+    from mshuman.training.handover import carry_critic
+
+    env = StandInTask()
+    u = _excitations(n=env.n_muscles)
+    first = _excitation_sac(MuscleActions(env), seed=0)
+    with torch.no_grad():
+        first.log_ent_coef.fill_(-1.5)
+    first.save(tmp_path / "first.zip")
+    latent = LatentActions(env, fit_latent(u, "pca-ica", dim=4, seed=0))
+    second = _excitation_sac(latent, seed=1)
+    obs = torch.as_tensor(np.random.default_rng(2).uniform(-1, 1, (16, 3)), dtype=torch.float32)
+    z = torch.as_tensor(relabel(latent, u[:16]))
+    same_u = torch.as_tensor(relabel(MuscleActions(env),
+                                     latent.decode(z.numpy().astype(np.float64))))
+    with torch.no_grad():
+        before = second.critic(obs, z)[0]
+        out = carry_critic(second, tmp_path / "first.zip")
+        after, after_target = second.critic(obs, z)[0], second.critic_target(obs, z)[0]
+        theirs, theirs_target = first.critic(obs, same_u)[0], first.critic_target(obs, same_u)[0]
+    assert not torch.allclose(before, theirs, atol=1e-3)  # a fresh critic rates them otherwise
+    torch.testing.assert_close(after, theirs, atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(after_target, theirs_target, atol=1e-4, rtol=1e-4)
+    assert out["ent_coef"] == pytest.approx(np.exp(-1.5), rel=1e-6)
+
+
+def test_a_critic_over_actions_is_not_carried(tmp_path):
+    from stable_baselines3 import SAC
+
+    from mshuman.training.handover import carry_critic
+
+    env = StandInTask()
+    SAC("MlpPolicy", MuscleActions(env), policy_kwargs={"net_arch": [16, 16]}, device="cpu").save(tmp_path / "a.zip")
+    with pytest.raises(MshumanError, match="do not judge the same excitations"):
+        carry_critic(_excitation_sac(MuscleActions(env)), tmp_path / "a.zip")

@@ -158,21 +158,24 @@ def _mlp_params(n_in: int, hidden: list[int], n_out: int) -> int:
     return sum((a + 1) * b for a, b in zip(sizes[:-1], sizes[1:]))
 
 
-def _build_sac(config, vec, budget: int, seed: int) -> TimedSAC:
-    """SAC with the run's hyper-parameters (``config.sac``; the update schedule from the per-env-step ratio)."""
+def _build_sac(config, vec, budget: int, seed: int, critic_excitations: int = 0) -> TimedSAC:
+    """SAC with the run's hyper-parameters (``config.sac``; the update schedule from the per-env-step ratio);
+    ``critic_excitations`` > 0: critics over that many muscle excitations (:class:`~mshuman.training.policies.
+    ExcitationCritic`; the caller attaches the representation)."""
     from mshuman.training.policies import MlpPolicy
     from mshuman.training.sac import learning_rate
 
     s = config.sac
     train_freq, gradient_steps = config.update_schedule()
     device_buffer = tensor_observations(vec)  # the warp backend's transitions: a replay buffer on SAC's device
+    excitations = {"critic_excitations": int(critic_excitations)} if critic_excitations else {}
     return TimedSAC(
         MlpPolicy, vec, learning_rate=learning_rate(s), buffer_size=int(min(s.buffer_size, budget + config.n_envs)),
         learning_starts=s.learning_starts, batch_size=s.batch_size, tau=s.tau, gamma=s.gamma,
         train_freq=(train_freq, "step"), gradient_steps=gradient_steps, ent_coef=s.ent_coef,
         replay_buffer_class=DeviceReplayBuffer if device_buffer else None,
         policy_kwargs={"net_arch": {"pi": list(s.net_arch_pi), "qf": list(s.net_arch_qf)},
-                       "matmul_dtype": s.matmul_dtype},
+                       "matmul_dtype": s.matmul_dtype, **excitations},
         seed=seed, device=config.device, verbose=0)
 
 
@@ -195,7 +198,7 @@ class Algorithm:
     name: str
     model_class: type  # an SB3 algorithm class with Timed mixed in
     off_policy: bool  # keeps a replay buffer, saved with every checkpoint
-    build: Callable  # (config, vec_env, stage budget, seed) -> model
+    build: Callable  # (config, vec_env, stage budget, seed, critic_excitations=0) -> model
     checkpoint_bytes: Callable  # (config, obs_dim, act_dim, new transitions) -> bytes one checkpoint writes
 
     def load(self, path: str | Path, **kwargs):

@@ -44,6 +44,10 @@ def branch_config(source: TrainConfig, overrides: list[str] | dict) -> TrainConf
     if changed:
         raise MshumanError(f"a branch keeps the first stage, which was trained with {', '.join(changed)} as they "
                            f"are; only {', '.join(SECOND_STAGE_FIELDS)} may change (train anew for the others)")
+    if (new.handover.critic == "carry") != (source.handover.critic == "carry"):
+        raise MshumanError(f"handover.critic {new.handover.critic!r}: the first stage was trained with "
+                           f"{source.handover.critic!r}, and carry needs critics over excitations in both stages "
+                           "(its first stage's critics are built that way); keep handover.critic as it was")
     first_old, first_new = METHODS[source.method].stages[0], METHODS[new.method].stages[0]
     if not METHODS[new.method].two_stage or (first_old.representation, first_old.budget) != (
             first_new.representation, first_new.budget):

@@ -119,9 +119,12 @@ class RecordConfig:
 class HandoverConfig:
     """How a two-stage method's second stage starts from its first (mshuman.training.handover): ``fresh`` (a
     new SAC, empty buffer: the paper's letter), ``relabel`` (its buffer starts with the recorded rollouts, their
-    excitations encoded into the new action space) or ``relabel-bc`` (also its actor cloned from them)."""
+    excitations encoded into the new action space) or ``relabel-bc`` (also its actor cloned from them).
+    ``critic``: ``new`` (the second stage's critics start untrained) or ``carry`` (the critics of both stages
+    judge muscle excitations, and the second starts with the first's critics and entropy coefficient)."""
 
     mode: str = "fresh"
+    critic: str = "new"  # new | carry (mshuman.training.handover.HANDOVER_CRITICS)
     bc_epochs: int = 20  # passes of behaviour cloning over the recorded frames (relabel-bc)
     bc_batch_size: int = 256
     bc_lr: float = 1e-3
@@ -287,10 +290,13 @@ class TrainConfig:
         if self.method in ("sar", "sar-ours") and self.latent.kind != "pca-ica":
             raise MshumanError(f"method {self.method} uses SAR's pca-ica latent; --latent {self.latent.kind} applies "
                                "to tsht only")
-        from mshuman.training.handover import HANDOVER_MODES
+        from mshuman.training.handover import HANDOVER_CRITICS, HANDOVER_MODES
 
         if self.handover.mode not in HANDOVER_MODES:
             raise MshumanError(f"handover.mode must be one of {', '.join(HANDOVER_MODES)}, got {self.handover.mode!r}")
+        if self.handover.critic not in HANDOVER_CRITICS:
+            raise MshumanError(f"handover.critic must be one of {', '.join(HANDOVER_CRITICS)}, got "
+                               f"{self.handover.critic!r}")
         if self.handover.mode != "fresh" and self.vec_env == "warp":
             raise MshumanError("handover.mode relabel and relabel-bc fill SB3's NumPy replay buffer; the warp "
                                "backend's buffer lives on the device: use handover.mode=fresh with vec_env warp")

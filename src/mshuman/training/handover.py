@@ -24,6 +24,13 @@ and the entropy coefficient held fixed, :func:`warm_up_critic`), so the first ac
 that has seen the data instead of a random one. With ``actor_delay`` > 0 the stage's own SAC updates leave
 the actor as it is for that many env steps: the critic first learns from the actor's own rollouts.
 
+With ``critic = "carry"`` the critics of both stages judge the muscle excitations an action makes
+(:class:`~mshuman.training.policies.ExcitationCritic`), a function that does not depend on the action space, so
+the second stage starts with the first stage's final critics, their targets and its entropy coefficient
+(:func:`carry_critic`): the cloned actor is then judged by the critic that was trained on the policy it copies,
+instead of one fitted to the recording alone (which rates actions outside it without data: the usual failure of
+offline-to-online fine-tuning).
+
 Both start the second stage's observation statistics from the first stage's (the recorded observations are
 the first stage's distribution). The transitions come from the record step, which the stage budgets leave
 out either way; nothing here takes an env step.
@@ -36,6 +43,7 @@ import numpy as np
 from mshuman.errors import MshumanError
 
 HANDOVER_MODES = ("fresh", "relabel", "relabel-bc")
+HANDOVER_CRITICS = ("new", "carry")  # HandoverConfig.critic
 BC_ACTION_LIMIT = 0.999  # relabelled actions are kept inside (-1, 1): the squashed Gaussian's log-likelihood needs it
 
 
@@ -153,6 +161,37 @@ def warm_up_critic(model, steps: int, batch_size: int) -> dict[str, float]:
     return {"critic_loss_first": losses[0], "critic_loss_last": losses[-1]} if losses else {}
 
 
+def carry_critic(model, source) -> dict:
+    """Copy the critics, target critics and learnt log entropy coefficient of the SAC model saved at ``source``
+    (the first stage's final model) into ``model`` (the second stage's, freshly built); both must have critics
+    over the same excitations and observations, else one :class:`MshumanError`. Returns what was copied."""
+    import torch
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    from mshuman.training.policies import ExcitationCritic
+
+    if not isinstance(model.critic, ExcitationCritic):
+        raise MshumanError("handover.critic = carry needs critics over excitations in the second stage "
+                           "(built with critic_excitations)")
+    data, params, variables = load_from_zip_file(str(source), device=model.device)
+    theirs = {k: v for k, v in params["policy"].items() if k.startswith(("critic.", "critic_target."))}
+    own = {k: v for k, v in model.policy.state_dict().items() if k.startswith(("critic.", "critic_target."))}
+    judged = int(((data or {}).get("policy_kwargs") or {}).get("critic_excitations", 0))
+    if (judged != model.critic.action_space.shape[0] or set(theirs) != set(own)
+            or any(theirs[k].shape != own[k].shape for k in own)):
+        raise MshumanError(f"{source}: its critics do not judge the same excitations and observations as this "
+                           "stage's (trained without handover.critic = carry, or another task); start the second "
+                           "stage with handover.critic = new, or train the first stage again with carry")
+    model.policy.load_state_dict(theirs, strict=False)
+    out = {"critic_from": str(source)}
+    log_ent = (variables or {}).get("log_ent_coef")
+    if getattr(model, "log_ent_coef", None) is not None and log_ent is not None:
+        with torch.no_grad():
+            model.log_ent_coef.copy_(log_ent.to(model.log_ent_coef.device))
+        out["ent_coef"] = float(torch.exp(model.log_ent_coef.detach()))
+    return out
+
+
 def hand_over(model, vec, representation, recording: dict, handover, seed: int) -> dict:
     """Start ``model`` (a freshly built SAC of the second stage on ``vec``) from the first stage's recording
     (module docstring); returns what was done, for the log and ``progress.json``."""
@@ -187,5 +226,5 @@ def hand_over(model, vec, representation, recording: dict, handover, seed: int) 
     return out
 
 
-__all__ = ["HANDOVER_MODES", "clone_actor", "fill_replay_buffer", "hand_over", "recorded_transitions", "relabel",
+__all__ = ["HANDOVER_CRITICS", "HANDOVER_MODES", "carry_critic", "clone_actor", "fill_replay_buffer", "hand_over", "recorded_transitions", "relabel",
            "warm_up_critic"]

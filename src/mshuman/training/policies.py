@@ -1,7 +1,17 @@
-"""SAC's networks: stable-baselines3's ``MlpPolicy``, optionally with bfloat16 matrix products.
+"""SAC's networks: stable-baselines3's ``MlpPolicy``, optionally with bfloat16 matrix products and with critics
+that judge the muscle excitations an action makes.
 
-:class:`MlpPolicy` is SB3's SAC ``MlpPolicy`` (``SACPolicy``) with one more keyword, ``matmul_dtype``
-(``SacConfig.matmul_dtype``):
+:class:`MlpPolicy` is SB3's SAC ``MlpPolicy`` (``SACPolicy``) with two more keywords.
+
+``critic_excitations = n`` (> 0; ``handover.critic = "carry"``): both critics (and their targets) take the
+``n`` muscle excitations ``u = decode(a)`` of the action, as ``2u - 1``, in place of the action itself
+(:class:`ExcitationCritic`). ``decode`` is the stage's action representation, given to the critics by
+:func:`attach_excitation_map` after the model is built or loaded (it is not saved: the representation is the
+stage's own file). The actor's gradient flows through ``decode`` (an affine map and a clip for the synergy and
+the PCA+ICA latent). A critic of excitations is the same function whatever the action space, so a second stage
+can start with the first stage's critic (:mod:`mshuman.training.handover`).
+
+``matmul_dtype`` (``SacConfig.matmul_dtype``):
 
 * ``"float32"`` — SB3's networks, unchanged.
 * ``"bfloat16"`` — every hidden layer of the actor and of both critics (and their targets) multiplies in
@@ -25,8 +35,13 @@ one of the saved policy keywords, so ``SAC.load`` builds the precision it was tr
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
+import gymnasium as gym
+import numpy as np
 import torch
 import torch.nn.functional as F
+from stable_baselines3.common.policies import ContinuousCritic
 from stable_baselines3.common.utils import get_device
 from stable_baselines3.sac.policies import SACPolicy
 from torch import nn
@@ -96,22 +111,64 @@ def set_matmul_dtype(net: nn.Module, dtype: str) -> nn.Module:
     return net
 
 
-class MlpPolicy(SACPolicy):
-    """SB3's SAC ``MlpPolicy`` with ``matmul_dtype`` (module docstring)."""
+class ExcitationCritic(ContinuousCritic):
+    """SB3's ``ContinuousCritic`` over the excitations ``2 decode(a) - 1`` of the actions it is given (module
+    docstring); built with an ``action_space`` of one entry per muscle. ``decode`` is set by
+    :func:`attach_excitation_map`; a critic without it (a model loaded only to act) refuses to be asked."""
 
-    def __init__(self, *args, matmul_dtype: str = "float32", **kwargs):
+    def _excitations(self, actions: torch.Tensor) -> torch.Tensor:
+        decode = self.__dict__.get("decode")  # a plain attribute: no module, nothing in the state dict
+        if decode is None:
+            raise MshumanError("this SAC critic judges muscle excitations and has no action representation to "
+                               "decode actions with; give it one (mshuman.training.policies.attach_excitation_map)")
+        return 2.0 * decode(actions) - 1.0
+
+    def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        return super().forward(obs, self._excitations(actions))
+
+    def q1_forward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        return super().q1_forward(obs, self._excitations(actions))
+
+
+def attach_excitation_map(model, representation) -> None:
+    """Give ``model``'s excitation critics (and targets) the representation's ``decode``; a model whose critics
+    take actions is left as it is. ``representation``: an :class:`~mshuman.actions.base.ActionRepresentation`
+    with the policy's action size and the critics' muscle count (else one :class:`MshumanError`)."""
+    critics = [c for c in (model.critic, model.critic_target) if isinstance(c, ExcitationCritic)]
+    if not critics:
+        return
+    n_in = int(critics[0].action_space.shape[0])
+    if representation.dim != model.action_space.shape[0] or representation.n_muscles != n_in:
+        raise MshumanError(f"the critics judge {n_in} excitations of {model.action_space.shape[0]} actions; the "
+                           f"action representation maps {representation.dim} actions to {representation.n_muscles} "
+                           "muscles: load the stage with its own representation/")
+    decode: Callable = representation.decode
+    for critic in critics:
+        critic.__dict__["decode"] = decode
+
+
+class MlpPolicy(SACPolicy):
+    """SB3's SAC ``MlpPolicy`` with ``matmul_dtype`` and ``critic_excitations`` (module docstring)."""
+
+    def __init__(self, *args, matmul_dtype: str = "float32", critic_excitations: int = 0, **kwargs):
         self.matmul_dtype = check_matmul_dtype(matmul_dtype)  # read by make_actor/make_critic, which SACPolicy.__init__ calls
+        self.critic_excitations = int(critic_excitations)
         super().__init__(*args, **kwargs)
 
     def make_actor(self, features_extractor=None):
         return set_matmul_dtype(super().make_actor(features_extractor), self.matmul_dtype)
 
     def make_critic(self, features_extractor=None):
-        return set_matmul_dtype(super().make_critic(features_extractor), self.matmul_dtype)
+        if not self.critic_excitations:
+            return set_matmul_dtype(super().make_critic(features_extractor), self.matmul_dtype)
+        kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
+        kwargs["action_space"] = gym.spaces.Box(-1.0, 1.0, (self.critic_excitations,), np.float32)
+        return set_matmul_dtype(ExcitationCritic(**kwargs).to(self.device), self.matmul_dtype)
 
     def _get_constructor_parameters(self) -> dict:
-        return {**super()._get_constructor_parameters(), "matmul_dtype": self.matmul_dtype}
+        return {**super()._get_constructor_parameters(), "matmul_dtype": self.matmul_dtype,
+                "critic_excitations": self.critic_excitations}
 
 
-__all__ = ["MATMUL_DTYPES", "BFloat16Linear", "MlpPolicy", "check_matmul_dtype", "hidden_layers", "matmul_dtype_warning",
+__all__ = ["MATMUL_DTYPES", "BFloat16Linear", "ExcitationCritic", "MlpPolicy", "attach_excitation_map", "check_matmul_dtype", "hidden_layers", "matmul_dtype_warning",
            "native_bfloat16", "set_matmul_dtype"]

@@ -42,9 +42,9 @@ from mshuman.io import check_free_space, read_json, read_npz, save_npz_atomic
 from mshuman.training.algorithms import algorithm
 from mshuman.training.config import TrainConfig
 from mshuman.training.envs import RunEnvs
-from mshuman.training.handover import hand_over
+from mshuman.training.handover import carry_critic, hand_over
 from mshuman.training.methods import METHODS, Stage, stage_budget
-from mshuman.training.policies import matmul_dtype_warning
+from mshuman.training.policies import attach_excitation_map, matmul_dtype_warning
 from mshuman.training.evaluation import evaluate_baselines, evaluate_episodes, evaluation_seed, record_activations
 from mshuman.training.rundir import RunDirectory, read_run_file
 from mshuman.training.workers import WorkerFailed
@@ -509,6 +509,7 @@ class _Trainer:
         if ckpt is not None:
             cstate = read_run_file(ckpt / "state.json")
             model = self.algo.load(ckpt / "model.zip", env=vec, device=cfg.device, force_reset=False)
+            attach_excitation_map(model, eval_env)
             replay_seq = cstate.get("replay_seq")
             if not self.algo.off_policy:
                 replay_seq = -1
@@ -531,8 +532,16 @@ class _Trainer:
         else:
             replay_seq = -1
             # a buffer for the stage's own transitions and, starting from the recording, those as well
+            carry = cfg.handover.critic == "carry" and self.method.two_stage
             model = self.algo.build(cfg, vec, budget + (cfg.record.steps if handover else 0),
-                                    cfg.seed + 1000 * stage_index)
+                                    cfg.seed + 1000 * stage_index,
+                                    critic_excitations=eval_env.n_muscles if carry else 0)
+            attach_excitation_map(model, eval_env)
+            if carry and stage_index == 1:
+                self.state.setdefault("handover", {})[f"{stage.name}_critic"] = carried = carry_critic(
+                    model, first_dir / "model.zip")
+                self.say(f"{stage.name}: starts with the {self.method.stages[0].name} stage's critics over "
+                         f"excitations (entropy coefficient {carried.get('ent_coef', float('nan')):.3g})")
             if init is not None:
                 warm_start(model, init, actor_only=actor_only)
                 model.policy_warmup = True
