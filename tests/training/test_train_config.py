@@ -60,7 +60,17 @@ def test_config_round_trips_and_refuses_unknown_keys(tmp_path):
 @pytest.mark.parametrize("change, match", [({"method": "ppo"}, "unknown method"), ({"task": "run"}, "unknown task"),
                                            ({"method": "sar", "latent.kind": "autoencoder"}, "pca-ica latent"),
                                            ({"collect_steps": 0}, "collect_steps"),
-                                           ({"sar_phi": 2.0}, "sar_phi")])
+                                           ({"sar_phi": 2.0}, "sar_phi"), ({"n_envs": 0}, "n_envs"),
+                                           ({"overlap_updates": "yes"}, "overlap_updates"),
+                                           ({"normalize_obs": 1}, "normalize_obs"),
+                                           ({"normalize_clip": 0}, "normalize_clip"),
+                                           ({"sac.train_freq": 0}, "sac.train_freq"),
+                                           ({"sac.env_steps_per_update": True}, "sac.env_steps_per_update"),
+                                           ({"sac.env_steps_per_update": 0}, "sac.env_steps_per_update"),
+                                           ({"eval.freq": 0}, "eval.freq"), ({"checkpoint_freq": 0}, "checkpoint_freq"),
+                                           ({"record.percentile": 100.0}, "record.percentile"),
+                                           ({"record.steps": 0}, "record.steps"),
+                                           ({"handover.critic": "old"}, "handover.critic")])
 def test_invalid_configs_are_refused(change, match):
     with pytest.raises(MshumanError, match=match):
         apply_overrides(preset("quick"), change).validate()

@@ -302,11 +302,6 @@ class TrainConfig:
                                "backend's buffer lives on the device: use handover.mode=fresh with vec_env warp")
         if self.latent.fit_on not in ("activation", "excitation"):
             raise MshumanError(f"latent.fit_on must be activation or excitation, got {self.latent.fit_on!r}")
-        for name in ("collect_steps", "train_steps"):
-            if int(getattr(self, name)) < 1:
-                raise MshumanError(f"{name} must be at least 1 env step, got {getattr(self, name)}")
-        if self.n_envs < 1:
-            raise MshumanError(f"n_envs must be >= 1, got {self.n_envs}")
         if self.vec_env not in VEC_ENVS:
             raise MshumanError(f"vec_env must be one of {', '.join(VEC_ENVS)}, got {self.vec_env!r}")
         if self.vec_env == "warp":
@@ -320,21 +315,14 @@ class TrainConfig:
         if self.n_workers and self.vec_env != "workers":
             raise MshumanError(f"n_workers applies to vec_env = workers, this run's vec_env is {self.vec_env!r}; give "
                                "--set vec_env=workers or drop n_workers")
-        if not isinstance(self.overlap_updates, bool):
-            raise MshumanError(f"overlap_updates must be true or false, got {self.overlap_updates!r}")
         if self.overlap_updates and self.vec_env != "workers":
             raise MshumanError(f"overlap_updates needs env worker processes that step while SAC updates: give "
                                f"--set vec_env=workers, or drop overlap_updates (this run's vec_env is {self.vec_env!r})")
         if self.n_workers > self.n_envs:
             raise MshumanError(f"n_workers = {self.n_workers} is more than n_envs = {self.n_envs}: each worker needs an "
                                f"env; give --set n_workers={self.n_envs} or fewer (0: one per core)")
-        if self.sac.train_freq < 1:
-            raise MshumanError(f"sac.train_freq must be >= 1 env step, got {self.sac.train_freq}")
         if self.sac.env_steps_per_update is not None:
-            k = self.sac.env_steps_per_update
-            if isinstance(k, bool) or not isinstance(k, int) or k < 1:
-                raise MshumanError(f"sac.env_steps_per_update must be a whole number >= 1 (or null), got {k!r}")
-            self.update_schedule()
+            self.update_schedule()  # the schedule it gives n_envs (type and range: BOUNDS)
         if self.sac.lr_schedule not in LR_SCHEDULES:
             raise MshumanError(f"sac.lr_schedule must be one of {', '.join(LR_SCHEDULES)}, got {self.sac.lr_schedule!r}")
         from mshuman.training.policies import check_matmul_dtype
@@ -345,18 +333,6 @@ class TrainConfig:
         if self.action_mapping not in EXCITATION_MAPPINGS:
             raise MshumanError(f"action_mapping must be one of {', '.join(EXCITATION_MAPPINGS)}, got "
                                f"{self.action_mapping!r}")
-        if not isinstance(self.normalize_obs, bool):
-            raise MshumanError(f"normalize_obs must be true or false, got {self.normalize_obs!r}")
-        if not self.normalize_clip > 0:
-            raise MshumanError(f"normalize_clip must be > 0, got {self.normalize_clip!r}")
-        if self.eval.episodes < 1 or self.eval.freq < 1 or self.checkpoint_freq < 1:
-            raise MshumanError("eval.episodes, eval.freq and checkpoint_freq must be >= 1")
-        if not 0.0 <= self.sar_phi <= 1.0:
-            raise MshumanError(f"sar_phi must lie in [0, 1], got {self.sar_phi}")
-        if not 0.0 <= self.record.percentile < 100.0:
-            raise MshumanError(f"record.percentile must lie in [0, 100), got {self.record.percentile}")
-        if self.record.steps < 1:
-            raise MshumanError("record.steps must be >= 1")
         if self.init_from is not None and not isinstance(self.init_from, str):
             raise MshumanError(f"init_from must be the path of a run or packed policy, got {self.init_from!r}")
         return self
