@@ -154,3 +154,26 @@ def test_ctrl_c_while_a_run_starts_says_what_exists(tmp_path, monkeypatch, capsy
     assert main(["train", "--resume", str(tmp_path / "x")]) == 130
     err = capsys.readouterr().err.strip()
     assert "continue with: mshuman train --resume" in err and "Traceback" not in err
+
+
+def test_train_settings_arrive_typed_and_a_setting_given_twice_is_refused():
+    from mshuman.cli import build_parser
+    from mshuman.cli.training_commands import _overrides
+    from mshuman.errors import MshumanError
+
+    parse = build_parser().parse_args
+    got = _overrides(parse(["train", "--seed", "3", "--set", "sac.batch_size=128", "--set", "handover.mode=relabel",
+                            "--set", "eval.freq=1e3", "--set", "init_from=null"]))
+    assert got == {"seed": 3, "sac.batch_size": 128, "handover.mode": "relabel", "eval.freq": 1000.0,
+                   "init_from": None}
+    assert _overrides(parse(["train", "--seed", "3", "--set", "seed=3"])) == {"seed": 3}  # the same value: fine
+    with pytest.raises(MshumanError, match=r"seed is given as an option \(3\) and with --set \(4\)"):
+        _overrides(parse(["train", "--seed", "3", "--set", "seed=4"]))
+    with pytest.raises(MshumanError, match="--set n_envs is given twice"):
+        _overrides(parse(["train", "--set", "n_envs=2", "--set", "n_envs=4"]))
+
+
+def test_a_setting_given_twice_is_one_line(capsys):
+    code, out, err = run(capsys, "train", "--seed", "1", "--set", "seed=2", "--out", "never-made")
+    assert code != 0 and "given as an option" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not Path("never-made").exists()

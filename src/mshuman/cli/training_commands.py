@@ -149,8 +149,15 @@ def parse_duration(text: str, what: str) -> float:
     return seconds
 
 
-def _overrides(args) -> list[str]:
-    sets = []
+def _overrides(args) -> dict:
+    """The run settings the command line gives, typed: its own options (``--seed 3``: ``{"seed": 3}``) and the
+    ``--set KEY=VALUE`` items, parsed once. An option and a ``--set`` that name one setting with two values
+    are refused."""
+    from mshuman.errors import MshumanError
+    from mshuman.training.config import parse_assignments
+
+    explicit = parse_assignments(list(args.set))
+    options = {}
     for opt, key in (("collect_steps", "collect_steps"), ("train_steps", "train_steps"),
                      ("latent_dim", "latent.dim"), ("latent", "latent.kind"), ("seed", "seed"),
                      ("n_envs", "n_envs"), ("workers", "n_workers"), ("device", "device"), ("train_freq", "sac.train_freq"),
@@ -158,27 +165,24 @@ def _overrides(args) -> list[str]:
                      ("model_dir", "model_dir")):
         value = getattr(args, opt, None)
         if value is not None:
-            sets.append(f"{key}={json.dumps(value)}")
+            options[key] = value
     backend = getattr(args, "backend", None)
-    if backend in ("cpu", "warp"):
-        for item in args.set:
-            key, _, value = item.partition("=")
-            if key.strip() == "vec_env" and (value.strip().strip('"\'') == "warp") != (backend == "warp"):
-                from mshuman.errors import MshumanError
-
-                raise MshumanError(f"--backend {backend} and --set {item.strip()} disagree; give one of them "
-                                   "(--backend warp is vec_env=warp, --backend cpu one of dummy, subproc, workers)")
+    if backend in ("cpu", "warp") and "vec_env" in explicit and (explicit["vec_env"] == "warp") != (backend == "warp"):
+        raise MshumanError(f"--backend {backend} and --set vec_env={explicit['vec_env']} disagree; give one of them "
+                           "(--backend warp is vec_env=warp, --backend cpu one of dummy, subproc, workers)")
     if backend == "warp":
-        sets.append('vec_env="warp"')
+        options["vec_env"] = "warp"
     if getattr(args, "warp_device", None) is not None:
-        if getattr(args, "backend", None) != "warp":
-            from mshuman.errors import MshumanError
-
+        if backend != "warp":
             raise MshumanError("--warp-device applies to --backend warp only; add --backend warp")
-        sets.append(f"warp_device={json.dumps(args.warp_device)}")
+        options["warp_device"] = args.warp_device
     if getattr(args, "train_freq", None) is not None or getattr(args, "gradient_steps", None) is not None:
-        sets.append("sac.env_steps_per_update=null")  # the explicit SB3 schedule replaces the per-env-step one
-    return sets + list(args.set)
+        options["sac.env_steps_per_update"] = None  # the explicit SB3 schedule replaces the per-env-step one
+    clash = sorted(k for k in options if k in explicit and explicit[k] != options[k])
+    if clash:
+        raise MshumanError(f"{clash[0]} is given as an option ({options[clash[0]]!r}) and with --set "
+                           f"({explicit[clash[0]]!r}); give it once")
+    return {**options, **explicit}
 
 
 def cmd_train(args) -> int:
@@ -284,7 +288,7 @@ def cmd_compare(args) -> int:
         return 0
 
     time_limit = parse_duration(args.time_limit, "--time-limit") if args.time_limit else None
-    sets = [s for s in _overrides(args) if not s.startswith(("model=", "model_file=", "model_dir="))]
+    sets = {k: v for k, v in _overrides(args).items() if k not in ("model", "model_file", "model_dir")}
     model_options = {"model": args.model, "model_file": args.model_file, "model_dir": args.model_dir}
     runtime_env = None
     if args.runtime_env:

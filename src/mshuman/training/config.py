@@ -466,6 +466,18 @@ def apply_overrides(config: TrainConfig, assignments: list[str] | dict[str, Any]
     return TrainConfig.from_dict(d, source="--set")
 
 
+def parse_assignments(assignments: list[str]) -> dict[str, Any]:
+    """``--set KEY=VALUE`` items as a dict of typed values (:func:`parse_value`), parsed once; a key given twice
+    with two values is refused (neither would be silently dropped)."""
+    out: dict[str, Any] = {}
+    for item in assignments:
+        key, value = _split(item)
+        if key in out and out[key] != value:
+            raise MshumanError(f"--set {key} is given twice ({out[key]!r} and {value!r}); give it once")
+        out[key] = value
+    return out
+
+
 def _split(assignment: str) -> tuple[str, Any]:
     if "=" not in assignment:
         raise MshumanError(f"--set {assignment!r}: expected KEY=VALUE (e.g. sac.batch_size=128)")
