@@ -41,7 +41,7 @@ from mshuman.errors import Interrupted, MshumanError
 from mshuman.io import check_free_space, read_json, read_npz, save_npz_atomic
 from mshuman.training.algorithms import algorithm
 from mshuman.training.config import TrainConfig
-from mshuman.training.envs import RunEnvs
+from mshuman.training.envs import RunEnvs, StepTimer
 from mshuman.training.handover import carry_critic, hand_over
 from mshuman.training.methods import METHODS, Stage, stage_budget
 from mshuman.training.policies import attach_excitation_map, matmul_dtype_warning
@@ -386,10 +386,9 @@ class _Trainer:
         self.say(f"{task.model_note} with {task.n_muscles} muscles; {total} env steps in all{rounded}, "
                  f"{done_steps} done")
         if "baselines" not in self.state:  # the passive and random policies under this run's task settings
-            t0 = time.perf_counter()
-            self.state["baselines"] = evaluate_baselines(self.envs.eval_task(), cfg.eval.episodes,
-                                                         evaluation_seed(cfg))
-            b, dt = self.state["baselines"], time.perf_counter() - t0
+            timed = StepTimer(self.envs.eval_task())  # the steps' own time: resets are most of a short episode's
+            self.state["baselines"] = evaluate_baselines(timed, cfg.eval.episodes, evaluation_seed(cfg))
+            b, dt = self.state["baselines"], timed.step_time_s
             self.say(f"baselines (same evaluation episodes): passive return {b['passive']['return_mean']:.2f}, "
                      f"length {b['passive']['length_mean']:.0f}; random return {b['random']['return_mean']:.2f}, "
                      f"length {b['random']['length_mean']:.0f}")
@@ -397,7 +396,8 @@ class _Trainer:
             if n > 0 and dt > 0:  # a lower bound from the task's own rate: SAC's updates come on top
                 workers = max(1, min(cfg.worker_count(self.cores), self.cores.usable))
                 seconds = (total - done_steps) / (n / dt * workers)
-                self.say(f"the task steps at {n / dt:.0f} env steps/s here (one process, the baselines' episodes): "
+                self.say(f"the task steps at {n / dt:.0f} env steps/s here (one process, the baselines' steps "
+                         "without their resets): "
                          f"the {total - done_steps} steps left need at least {duration(seconds)} on {workers} worker(s), "
                          "more with SAC's updates (each evaluation below gives the measured rate)")
         self.save_state()
