@@ -165,6 +165,10 @@ def test_the_cloned_actor_reproduces_the_relabelled_actions():
     out = clone_actor(model, obs, target, epochs=60, batch_size=64, lr=3e-3, seed=0)
     assert out["nll_after"] < out["nll_before"] - 1.0
     assert out["action_mae_after"] < 0.1
+    held_out = rng.uniform(-1, 1, (256, 4)).astype(np.float32)  # observations the clone never saw
+    with torch.no_grad():
+        acted = model.actor(torch.as_tensor(held_out), deterministic=True).numpy()
+    assert np.mean(np.abs(acted - np.tanh(held_out[:, :2] - 0.5 * held_out[:, 2:]))) < 0.1
 
 
 def test_the_critic_warm_up_fits_the_soft_td_targets_and_leaves_the_actor():
