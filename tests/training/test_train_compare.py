@@ -2,6 +2,7 @@
 
 import csv
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -210,3 +211,65 @@ def test_a_signal_to_compare_alone_stops_the_running_run_at_a_checkpoint_and_sta
     assert proc.returncode == 130 and "Traceback" not in err, err[-2000:]
     assert "stopped at a checkpoint" in (first / "train.log").read_text()
     assert not (out / "runs" / "walk-e2e-seed1" / "config.json").exists()  # the queued run never started
+
+
+@pytest.mark.slow
+def test_a_killed_grid_resumes_to_the_table_of_an_uninterrupted_one(tmp_path, monkeypatch):
+    """Two runs, the second killed after a checkpoint (nothing after it runs), then the same call again: the
+    table equals the uninterrupted grid's; restoring the first run's kept cell (tools/table_cells.py) instead
+    of the run itself gives that table too."""
+    import importlib.util
+    import shutil
+
+    from mshuman.analysis.comparison import compare_grid
+    from mshuman.training.rundir import RunDirectory
+
+    class Killed(BaseException):
+        pass
+
+    def grid(out):
+        return compare_grid(["walk"], ["e2e", "tsht"], [0], out, preset_name="quick", jobs=1, executor="process",
+                            overrides={**TINY, **best_model(), "checkpoint_freq": 48, "eval.freq": 48}, progress=False)
+
+    def cells(out):
+        table = json.loads((out / "table.json").read_text())["cells"]["walk"]
+        return {m: {k: c[k] for k in ("returns", "mean", "sd", "stage_best") if k in c} for m, c in table.items()}
+
+    grid(tmp_path / "whole")
+    save, calls = RunDirectory.save_checkpoint, []
+
+    def save_then_die(self, stage, step, *args, **kwargs):
+        out = save(self, stage, step, *args, **kwargs)
+        if self.path.name == "walk-tsht-seed0":
+            calls.append(step)
+            if len(calls) == 2:
+                raise Killed
+        return out
+
+    monkeypatch.setattr(RunDirectory, "save_checkpoint", save_then_die)
+    monkeypatch.setattr("mshuman.training.compare._process_results", _in_process_results)
+    with pytest.raises(Killed):
+        grid(tmp_path / "killed")
+    monkeypatch.undo()
+    assert json.loads((tmp_path / "killed" / "runs" / "walk-e2e-seed0" / "metrics.json").read_text())["complete"]
+    grid(tmp_path / "killed")
+    assert cells(tmp_path / "killed") == cells(tmp_path / "whole")
+
+    spec = importlib.util.spec_from_file_location("table_cells", Path(__file__).resolve().parents[2] / "tools" /
+                                                  "table_cells.py")
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    assert tool.keep(tmp_path / "whole", tmp_path / "kept") == ["walk-e2e-seed0", "walk-tsht-seed0"]
+    assert not list((tmp_path / "kept" / "cells").rglob("*.zip"))  # no weights kept
+    shutil.rmtree(tmp_path / "whole" / "runs" / "walk-e2e-seed0")
+    assert tool.restore(tmp_path / "kept", tmp_path / "whole") == ["walk-e2e-seed0"]
+    grid(tmp_path / "whole")
+    assert cells(tmp_path / "whole") == cells(tmp_path / "killed")
+
+
+def _in_process_results(todo, jobs, deadline=None):
+    """compare's runs one after the other in this process (so a monkeypatched kill reaches them)."""
+    from mshuman.training.compare import _worker
+
+    for name, cfg, run_dir in todo:
+        yield name, _worker(cfg.to_dict(), str(run_dir), deadline)
