@@ -1,6 +1,6 @@
 """The config's defaults are the recipe: ``TrainConfig()`` is the paper preset, the termination has one default,
-and the presets are what they were when the grid in progress began (tests/data/presets-404b10f.json, written by
-404b10f): a run resumed across a change of defaults keeps its configuration."""
+and the presets are what they were when the grid in progress began (tests/data/presets-table1.json, the presets
+the runs of docs/table1 were made with): a run resumed across a change of defaults keeps its configuration."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from mshuman.envs.config import MAX_TRACKING_RMS, Termination
 from mshuman.training.config import TrainConfig, preset
 from mshuman.training.methods import METHODS
 
-SNAPSHOT = json.loads((Path(__file__).resolve().parents[1] / "data" / "presets-404b10f.json").read_text())
+SNAPSHOT = json.loads((Path(__file__).resolve().parents[1] / "data" / "presets-table1.json").read_text())
 
 
 def test_the_defaults_are_the_paper_preset_on_walk():
@@ -32,7 +32,7 @@ def test_the_termination_has_one_default():
 
 # settings added since the snapshot, with the value that does what the snapshot's runs did (an older run's
 # config.json, which lacks them, loads with it)
-ADDED = {("handover", "critic"): "new"}
+ADDED: dict[tuple[str, str], object] = {}
 
 
 @pytest.mark.parametrize("name", ["paper", "quick", "cpu-table"])
@@ -43,8 +43,9 @@ def test_the_presets_are_unchanged(name):
             for (group, key), value in ADDED.items():
                 assert d[group].pop(key) == value, (name, task, method, group, key)
             assert d == SNAPSHOT[f"{name}/{task}/{method}"], (name, task, method)
-    old = SNAPSHOT[f"{name}/walk/tsht"]
-    assert TrainConfig.from_dict(old).handover.critic == ADDED[("handover", "critic")]
+    old = {k: v for k, v in SNAPSHOT[f"{name}/walk/tsht"].items()}
+    old["handover"] = {k: v for k, v in old["handover"].items() if k != "critic"}  # a config.json of before
+    assert TrainConfig.from_dict(old).handover.critic == "new"  # critic: loads as it behaved, a new critic
 
 
 def test_legacy_is_the_setup_of_earlier_versions():

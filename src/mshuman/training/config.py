@@ -33,7 +33,10 @@ Presets (:func:`preset`):
   of 18 reference cycles (21 s at the legs reference) under the recipe's tracking limit, evaluation every 25k
   steps, 50,000 recorded steps, checkpoints every 50k: the recipe that made the legs model walk, the same for
   every method and task; the paper's d = 50, fitted on the recorded excitations (a 20-d latent cannot carry
-  the walking first stage's excitations: docs/training.md, "The second stage from a walking first stage").
+  the walking first stage's excitations: docs/training.md, "The second stage from a walking first stage");
+  the second stage starts from the first (``handover.mode = relabel-bc``, ``handover.critic = carry``: the
+  recording in its buffer, its actor cloned, the first stage's critics over excitations), the same for the
+  second stages of SAR and SAR-Ours (docs/training.md, "The carried critic").
 
 * ``legacy`` — the defaults of earlier versions (above), so a run made with them is reproducible by name.
 
@@ -414,6 +417,7 @@ def preset(name: str, task: str = "walk", method: str = "tsht") -> TrainConfig:
             n_envs=4, env_kwargs={**quick.env_kwargs, "max_cycles": 18}, eval=EvalConfig(freq=25_000, episodes=5),
             record=RecordConfig(steps=50_000, percentile=50.0), checkpoint_freq=50_000,
             latent=dataclasses.replace(quick.latent, dim=50, fit_on="excitation"),
+            handover=HandoverConfig(mode="relabel-bc", critic="carry"),
             sac=dataclasses.replace(quick.sac, env_steps_per_update=16))
     if name == "legacy":
         return TrainConfig(
