@@ -94,4 +94,7 @@ def test_a_grid_compares_only_the_settings_a_method_reads():
     other_e2e = branch_config(tsht, ['handover.mode="relabel"', "latent.dim=8"])
     other_e2e.method = "e2e"
     assert used_settings(other_e2e) == used_settings(e2e)
+    faster = apply_overrides(tsht, {"update_threads": 2, "torch_threads": 2, "n_workers": 1})
+    assert used_settings(faster) == used_settings(tsht)  # the speed, not the run
+    assert used_settings(apply_overrides(tsht, {"overlap_updates": True})) != used_settings(tsht)  # one update behind
     assert used_settings(branch_config(tsht, ["latent.dim=8"])) != used_settings(tsht)

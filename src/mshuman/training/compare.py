@@ -65,9 +65,18 @@ def grid_configs(tasks: list[str], methods: list[str], seeds: list[int], preset_
 SECOND_STAGE_ONLY = ("latent", "record", "handover", "sar_phi")
 
 
+# the settings that change how fast a run goes, not what it computes (env processes hold the same env states
+# whatever their number; threads change only the order of a sum): a grid continued with other cores may differ
+SPEED_ONLY = ("n_workers", "torch_threads", "update_threads")
+
+
 def used_settings(config: TrainConfig) -> dict:
-    """``config`` as a dict without the settings its method never reads (:data:`SECOND_STAGE_ONLY` for e2e)."""
+    """``config`` as a dict without the settings its method never reads (:data:`SECOND_STAGE_ONLY` for e2e) and
+    those that set its speed only (:data:`SPEED_ONLY`): what a grid's finished or started run must share with
+    the grid's configuration of it. A run continues with its own saved configuration."""
     d = config.to_dict()
+    for key in SPEED_ONLY:
+        d.pop(key, None)
     if not METHODS[config.method].two_stage:
         for key in SECOND_STAGE_ONLY:
             d.pop(key, None)
