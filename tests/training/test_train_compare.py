@@ -252,6 +252,8 @@ def test_a_killed_grid_resumes_to_the_table_of_an_uninterrupted_one(tmp_path, mo
         grid(tmp_path / "killed")
     monkeypatch.undo()
     assert json.loads((tmp_path / "killed" / "runs" / "walk-e2e-seed0" / "metrics.json").read_text())["complete"]
+    written = json.loads((tmp_path / "killed" / "table.json").read_text())["cells"]["walk"]  # cell by cell
+    assert len(written["e2e"]["returns"]) == 1 and "tsht" not in written
     grid(tmp_path / "killed")
     assert cells(tmp_path / "killed") == cells(tmp_path / "whole")
 

@@ -378,8 +378,9 @@ def write_comparison(run_dirs: list[str | Path], out: str | Path, card_episodes:
 
 
 def compare_grid(tasks: list[str], methods: list[str], seeds: list[int], out: str | Path, **options) -> dict:
-    """``mshuman compare``: run the grid (:func:`mshuman.training.compare.run_grid`, ``options`` go there), then
-    write the table and the learning curves of the runs that finished into ``out``.
+    """``mshuman compare``: run the grid (:func:`mshuman.training.compare.run_grid`, ``options`` go there),
+    writing the table, the cards and the learning curves of the runs finished so far into ``out`` after each
+    run that finishes, and once more at the end.
 
     Returns :func:`write_comparison`'s paths and rows (``rows`` empty when no run finished) with the grid's
     ``runs`` and ``failed``.
@@ -387,8 +388,13 @@ def compare_grid(tasks: list[str], methods: list[str], seeds: list[int], out: st
     from mshuman.training.compare import run_grid
 
     card_episodes = int(options.pop("card_episodes", 0) or 0)
-    grid = run_grid(tasks, methods, seeds, out, **options)
+    progress = bool(options.get("progress", True))
+
+    def cell_by_cell(run_dirs: list[Path]) -> None:  # the table of the runs finished so far, as each finishes
+        write_comparison(run_dirs, out, card_episodes=card_episodes, progress=progress)
+
+    grid = run_grid(tasks, methods, seeds, out, on_finished=cell_by_cell, **options)
     result = write_comparison(grid["run_dirs"], out, card_episodes=card_episodes,
-                              progress=bool(options.get("progress", True))) if grid["run_dirs"] else {"rows": []}
+                              progress=progress) if grid["run_dirs"] else {"rows": []}
     result.update(runs=grid["runs"], failed=grid["failed"], stopped=grid.get("stopped", []))
     return result

@@ -22,7 +22,7 @@ import shutil
 import sys
 import time
 import traceback
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 from pathlib import Path
@@ -176,7 +176,8 @@ def run_grid(tasks: list[str], methods: list[str], seeds: list[int], out: str | 
              overrides: list[str] | dict | None = None, model_options: dict | None = None, jobs: int | None = None,
              force: bool = False, progress: bool = True, executor: str = "process", address: str | None = None,
              num_cpus: float | None = None, num_gpus: float | None = None,
-             runtime_env: dict | None = None, time_limit_s: float | None = None) -> dict:
+             runtime_env: dict | None = None, time_limit_s: float | None = None,
+             on_finished: Callable[[list[Path]], None] | None = None) -> dict:
     """Run (or resume) every run of the grid into ``out/runs``; with ``time_limit_s`` every run stops at a
     checkpoint once that much wall time has passed since the grid started (``status`` "stopped"), and the same
     call again continues them run by run.
@@ -187,6 +188,9 @@ def run_grid(tasks: list[str], methods: list[str], seeds: list[int], out: str | 
     default ``$RAY_ADDRESS``, which ``ray job submit`` sets; ``runtime_env`` is passed to ``ray.init``) or,
     without one, on a new local Ray instance with room for ``jobs`` runs at a time. A Ray connection already
     made by the caller (``ray.init``) is used as it is and left open.
+
+    ``on_finished(run_dirs)``, when given, is called after each run that finishes, with the directories of all
+    the grid's finished runs so far (the grid's order): ``compare`` writes its table there, cell by cell.
 
     Returns each run's status (``runs``), the failed runs' names (``failed``) and the directories of the runs
     that finished (``run_dirs``, the grid's order).
@@ -231,6 +235,10 @@ def run_grid(tasks: list[str], methods: list[str], seeds: list[int], out: str | 
     grid = {"tasks": tasks, "methods": methods, "seeds": seeds, "preset": preset_name, "overrides": overrides,
             "executor": executor, "runs": status}
     write_json_atomic(out / "grid.json", grid)
+
+    def finished() -> list[Path]:
+        return [runs_dir / n for n in configs if _complete(runs_dir / n / "metrics.json")]
+
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(todo) or 1))
     if todo:
         own = False
@@ -255,6 +263,8 @@ def run_grid(tasks: list[str], methods: list[str], seeds: list[int], out: str | 
                         if r["status"] == "stopped" else f"{name}: FAILED: {r['error']}")
                 bar.write(line, file=sys.stderr)
                 bar.update(1)
+                if on_finished is not None and r["status"] == "complete":
+                    on_finished(finished())
         finally:
             bar.close()
             if own:
