@@ -76,3 +76,25 @@ def test_checkpoints_are_atomic_and_the_latest_wins(tmp_path):
     assert run.replay_store("collect").load_into(fresh, seq) == 16 and fresh.pos == 16
     assert sorted(p.name for p in run.checkpoint_root("collect").iterdir() if p.is_dir()) == ["replay", latest.name]
     assert not list(run.path.rglob("*.tmp*"))
+
+
+def test_progress_reads_and_writes_the_file_it_reads_keeping_what_others_wrote(tmp_path):
+    import json
+
+    from mshuman.training.rundir import TIMER_KEYS, RunDirectory, RunProgress
+
+    written = {"done": ["stage:collect", "record"], "sessions": 2, "wall_time_s": 12.5,
+               "timers": dict.fromkeys(TIMER_KEYS, 1.0), "episodes": 7, "stages": {"collect": {"env_steps": 96}},
+               "resumes": [{"session": 2, "stage": "collect", "step": 48}], "eval_env_steps": 30,
+               "baselines": {"passive": {"return_mean": 1.0}}, "record": {"steps": 96},
+               "branched_from": {"run": "/elsewhere"}}
+    run = RunDirectory(tmp_path)
+    (tmp_path / "progress.json").write_text(json.dumps(written))
+    progress = run.read_progress()
+    assert progress.done == ["stage:collect", "record"] and progress.stages["collect"]["env_steps"] == 96
+    assert progress.latent is None and progress.handover == {} and progress.other == {"branched_from": {"run": "/elsewhere"}}
+    run.write_progress(progress)
+    assert json.loads((tmp_path / "progress.json").read_text()) == written  # nothing added, nothing lost
+    fresh = RunProgress().to_dict()
+    assert set(fresh) == {"done", "sessions", "wall_time_s", "timers", "episodes", "stages", "resumes", "eval_env_steps"}
+    assert RunDirectory(tmp_path / "none").read_progress() is None

@@ -20,7 +20,7 @@ from pathlib import Path
 from mshuman.errors import MshumanError
 from mshuman.training.config import TrainConfig, apply_overrides
 from mshuman.training.methods import METHODS
-from mshuman.training.rundir import RunDirectory
+from mshuman.training.rundir import RunDirectory, RunProgress
 
 SECOND_STAGE_FIELDS = ("method", "train_steps", "latent", "record", "handover")  # may differ in a branch
 
@@ -61,12 +61,12 @@ def branch_run(source: str | Path, out: str | Path, overrides: list[str] | dict 
     its path. ``mshuman train --resume OUT`` (or ``compare``) then runs the fit and the second stage."""
     src = RunDirectory.open(source)
     cfg = src.config().validate()
-    state = src.read_json("progress.json")
+    state = src.read_progress()
     method = METHODS[cfg.method]
     first = method.stages[0]
     if not method.two_stage:
         raise MshumanError(f"{src.path} is a {cfg.method} run: one stage, nothing to branch after")
-    if state is None or f"stage:{first.name}" not in state["done"]:
+    if state is None or f"stage:{first.name}" not in state.done:
         raise MshumanError(f"{src.path}: its {first.name} stage is not finished; resume it first "
                            f"(mshuman train --resume {src.path})")
     new = branch_config(cfg, overrides or {})
@@ -76,23 +76,21 @@ def branch_run(source: str | Path, out: str | Path, overrides: list[str] | dict 
         new.save(dst.path / "config.json")
         shutil.copytree(src.stage_dir(first.name), dst.stage_dir(first.name))
         done = [f"stage:{first.name}"]
-        keep_record = ("record" in state["done"] and new.record == cfg.record and (
+        keep_record = ("record" in state.done and new.record == cfg.record and (
             new.handover.mode == "fresh" or cfg.handover.mode != "fresh"))  # a recording holds transitions iff
         if keep_record:
             shutil.copy2(src.activations_file, dst.activations_file)
             done.append("record")
         dst.write_evals([r for r in src.read_evals() if r["stage"] == first.name])
         rows = [r for r in src.read_evals() if r["stage"] == first.name]
-        kept = {"done": done, "sessions": 0, "wall_time_s": 0.0, "timers": dict.fromkeys(state["timers"], 0.0),
-                "episodes": int(state["stages"][first.name]["episodes"]),
-                "stages": {first.name: state["stages"][first.name]}, "resumes": [],
-                "eval_env_steps": int(round(sum(r["length_mean"] for r in rows) * cfg.eval.episodes)),
-                "branched_from": {"run": str(src.path.resolve()), "overrides": overrides or {},
-                                  "wall_time_s": float(state["wall_time_s"])}}
-        for key in ("baselines", *(("record",) if keep_record else ())):
-            if key in state:
-                kept[key] = state[key]
-        dst.write_json("progress.json", kept)
+        kept = RunProgress(
+            done=done, timers=dict.fromkeys(state.timers, 0.0), episodes=int(state.stages[first.name]["episodes"]),
+            stages={first.name: state.stages[first.name]},
+            eval_env_steps=int(round(sum(r["length_mean"] for r in rows) * cfg.eval.episodes)),
+            baselines=state.baselines, record=state.record if keep_record else None,
+            other={"branched_from": {"run": str(src.path.resolve()), "overrides": overrides or {},
+                                     "wall_time_s": float(state.wall_time_s)}})
+        dst.write_progress(kept)
         dst.log(f"branched from {src.path} after its {first.name} stage{' and recording' if keep_record else ''} "
                 f"with {json.dumps(overrides or {})}")
     except BaseException:  # a half-made branch is no run: remove what this made (the directory, if it made it)

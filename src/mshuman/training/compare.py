@@ -161,8 +161,8 @@ def _branch_from_twin(config: TrainConfig, run_dir: Path) -> bool:
     twin = run_dir.parent / run_dir.name.replace(f"-{config.method}-", f"-{twin_method}-", 1)
     try:
         src = RunDirectory.open(twin)
-        state = src.read_json("progress.json") or {}
-        if f"stage:{METHODS[twin_method].stages[0].name}" not in state.get("done", []):
+        state = src.read_progress()
+        if state is None or f"stage:{METHODS[twin_method].stages[0].name}" not in state.done:
             return False
         if branch_config(src.config(), {"method": config.method}).to_dict() != config.to_dict():
             return False

@@ -28,16 +28,19 @@ current only when ``latest.json`` (written last) points at it.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import os
 import shutil
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from mshuman.errors import MshumanError
 from mshuman.io import DAMAGED_HINT, atomic_path, read_json, write_json_atomic, write_text_atomic
 from mshuman.training.replay import ReplayStore
 
+TIMER_KEYS = ("simulation", "updates", "evaluation", "checkpoints", "recording", "latent_fit")  # progress.json timers
 EVAL_FIELDS = ("env_steps", "stage", "stage_steps", "return_mean", "return_std", "return_min", "return_max",
                "length_mean", "tracking_rms_mean", "diverged", "wall_time_s")
 RUN_FILES = ("config.json", "progress.json")
@@ -151,6 +154,14 @@ class RunDirectory:
 
     def write_json(self, name: str, obj) -> Path:
         return write_json_atomic(self.path / name, obj)
+
+    def read_progress(self) -> RunProgress | None:
+        """``progress.json`` (checked field by field), None when the run has none yet."""
+        d = self.read_json("progress.json")
+        return None if d is None else RunProgress.from_dict(d)
+
+    def write_progress(self, progress: RunProgress) -> Path:
+        return self.write_json("progress.json", progress.to_dict())
 
     def log(self, line: str) -> None:
         with open(self.path / "train.log", "a") as f:
@@ -402,6 +413,40 @@ def verify_checkpoint(d: Path) -> None:
         raise MshumanError(f"checkpoint {d}: model.zip member {bad} fails its CRC; the previous checkpoint is kept "
                            "— check the disk")
     read_json(d / "state.json", dict)
+
+
+# ---- progress.json as fields ------------------------------------------------------------------------------
+@dataclass
+class RunProgress:
+    """What a run has done (``progress.json``), one field each; the runner changes it and writes it with
+    :meth:`RunDirectory.write_progress`. Fields other writers add (``branched_from`` of a branch) are kept in
+    ``other`` and written back as they were."""
+
+    done: list[str] = field(default_factory=list)  # steps finished, in order: "stage:collect", "record", "fit", ...
+    sessions: int = 0  # sessions that have worked on the run (this one included, once it started)
+    wall_time_s: float = 0.0  # wall time of all sessions at the last write
+    timers: dict[str, float] = field(default_factory=lambda: dict.fromkeys(TIMER_KEYS, 0.0))  # seconds per part
+    episodes: int = 0  # training episodes finished, all stages
+    stages: dict[str, dict] = field(default_factory=dict)  # finished stage -> its summary (env_steps, episodes, ...)
+    resumes: list[dict] = field(default_factory=list)  # one per resume from a checkpoint: session, stage, step
+    eval_env_steps: int = 0  # env steps the evaluations took (not training steps)
+    baselines: dict | None = None  # passive and random on the run's evaluation episodes, once measured
+    record: dict | None = None  # the record step's summary
+    latent: dict | None = None  # the fit step's summary
+    handover: dict[str, dict] = field(default_factory=dict)  # how each second stage started from the first
+    other: dict = field(default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> RunProgress:
+        own = {f.name for f in dataclasses.fields(cls)} - {"other"}
+        return cls(**{k: v for k, v in d.items() if k in own}, other={k: v for k, v in d.items() if k not in own})
+
+    def to_dict(self) -> dict:
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "other"}
+        for key in ("baselines", "record", "latent", "handover"):  # written once there is something to say
+            if not d[key]:
+                del d[key]
+        return {**d, **self.other}
 
 
 # ---- the run's bookkeeping files, field by field --------------------------------------------------------

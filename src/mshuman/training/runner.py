@@ -46,7 +46,7 @@ from mshuman.training.handover import carry_critic, hand_over
 from mshuman.training.methods import METHODS, Stage, stage_budget
 from mshuman.training.policies import attach_excitation_map, matmul_dtype_warning
 from mshuman.training.evaluation import evaluate_baselines, evaluate_episodes, evaluation_seed, record_activations
-from mshuman.training.rundir import RunDirectory, read_run_file
+from mshuman.training.rundir import TIMER_KEYS, RunDirectory, RunProgress, read_run_file
 from mshuman.training.workers import WorkerFailed
 from mshuman.training.sac import (
     NORMALIZER_FILE,
@@ -63,7 +63,6 @@ from mshuman.training.sac import (
     wrap_normalizer,
 )
 
-TIMER_KEYS = ("simulation", "updates", "evaluation", "checkpoints", "recording", "latent_fit")
 RECORD_SEED = 200_000
 
 
@@ -286,7 +285,7 @@ class _Trainer:
         self.stop_request: str | None = None
         self.method = METHODS[config.method]
         self.algo = algorithm(config.algo)
-        state = run.read_json("progress.json")
+        state = run.read_progress()
         if state is None:
             made = [st.name for st in self.method.stages if (run.stage_dir(st.name) / "model.zip").is_file()
                     or run.checkpoint_root(st.name).is_dir() or run.best_dir(st.name).is_dir()]
@@ -294,14 +293,13 @@ class _Trainer:
                 raise MshumanError(f"{run.path / 'progress.json'} is missing, but the run holds the trained "
                                    f"{' and '.join(made)} stage{'s' if len(made) > 1 else ''}; restore progress.json "
                                    "from a copy of the run, or train anew into another --out")
-            state = {"done": [], "sessions": 0, "wall_time_s": 0.0, "timers": dict.fromkeys(TIMER_KEYS, 0.0),
-                     "episodes": 0, "stages": {}, "resumes": [], "eval_env_steps": 0}
-        state["sessions"] += 1
+            state = RunProgress()
+        state.sessions += 1
         self.state = state
-        self.session = state["sessions"]
+        self.session = state.sessions
         self.t_start = time.perf_counter()
-        self.wall_before = float(state["wall_time_s"])
-        self.timers = dict(state["timers"])
+        self.wall_before = float(state.wall_time_s)
+        self.timers = dict(state.timers)
         self.evals = run.read_evals()
         self.cores = measure_cores()  # before this run starts anything: what other programs keep busy
         self.envs = RunEnvs(config, self.cores)
@@ -330,15 +328,15 @@ class _Trainer:
             tqdm.write(text, file=sys.stderr)
 
     def save_state(self) -> None:
-        self.state.update(wall_time_s=self.elapsed(), timers=self.timers)
-        self.run_dir.write_json("progress.json", self.state)
-        self.wall_before, self.t_start = self.state["wall_time_s"], time.perf_counter()
+        self.state.wall_time_s, self.state.timers = self.elapsed(), self.timers
+        self.run_dir.write_progress(self.state)
+        self.wall_before, self.t_start = self.state.wall_time_s, time.perf_counter()
 
     def steps_done(self) -> int:
         """Env steps already taken: finished stages plus the checkpointed part of an unfinished one."""
-        done = sum(s["env_steps"] for s in self.state["stages"].values())
+        done = sum(s["env_steps"] for s in self.state.stages.values())
         for stage in self.method.stages:
-            if stage.name not in self.state["stages"]:
+            if stage.name not in self.state.stages:
                 ckpt = self.run_dir.latest_checkpoint(stage.name)
                 done += int(read_run_file(ckpt / "state.json").get("step", 0)) if ckpt is not None else 0
         return done
@@ -358,11 +356,11 @@ class _Trainer:
         cfg = self.config
         steps = plan(cfg)
         for stage in self.method.stages:  # a kill between a stage's end and its checkpoints' removal
-            if f"stage:{stage.name}" in self.state["done"] and self.run_dir.checkpoint_root(stage.name).exists():
+            if f"stage:{stage.name}" in self.state.done and self.run_dir.checkpoint_root(stage.name).exists():
                 self.run_dir.drop_checkpoints(stage.name)
                 self.say(f"{stage.name}: the finished stage's leftover checkpoints removed (its model is saved)")
         previous = self.run_dir.read_json("metrics.json") or {}
-        if all(key in self.state["done"] for key, _, _ in steps) and previous.get("complete"):
+        if all(key in self.state.done for key, _, _ in steps) and previous.get("complete"):
             self.say(f"{self.run_dir.path}: run already complete")
             return previous
         done_steps = self.steps_done()
@@ -385,10 +383,10 @@ class _Trainer:
             if total != asked else ""
         self.say(f"{task.model_note} with {task.n_muscles} muscles; {total} env steps in all{rounded}, "
                  f"{done_steps} done")
-        if "baselines" not in self.state:  # the passive and random policies under this run's task settings
+        if self.state.baselines is None:  # the passive and random policies under this run's task settings
             timed = StepTimer(self.envs.eval_task())  # the steps' own time: resets are most of a short episode's
-            self.state["baselines"] = evaluate_baselines(timed, cfg.eval.episodes, evaluation_seed(cfg))
-            b, dt = self.state["baselines"], timed.step_time_s
+            self.state.baselines = evaluate_baselines(timed, cfg.eval.episodes, evaluation_seed(cfg))
+            b, dt = self.state.baselines, timed.step_time_s
             self.say(f"baselines (same evaluation episodes): passive return {b['passive']['return_mean']:.2f}, "
                      f"length {b['passive']['length_mean']:.0f}; random return {b['random']['return_mean']:.2f}, "
                      f"length {b['random']['length_mean']:.0f}")
@@ -403,7 +401,7 @@ class _Trainer:
         self.save_state()
         try:
             for key, stage, offset in steps:
-                if key in self.state["done"]:
+                if key in self.state.done:
                     continue
                 if self.stop_request is not None:  # Ctrl-C came when the previous stage was ending
                     raise _Stopped(self.stop_request)
@@ -415,8 +413,8 @@ class _Trainer:
                     self.record()
                 else:
                     self.fit()
-                if key not in self.state["done"]:  # stages record themselves (run_stage)
-                    self.state["done"].append(key)
+                if key not in self.state.done:  # stages record themselves (run_stage)
+                    self.state.done.append(key)
                 self.save_state()
                 self.write_metrics(complete=False)
             metrics = self.write_metrics(complete=True)
@@ -448,7 +446,7 @@ class _Trainer:
     def last_checkpoint_note(self) -> str:
         """Where a resume would continue from: the last checkpoint of the unfinished stage, or a stage's end."""
         for stage in self.method.stages:
-            if stage.name in self.state["stages"]:
+            if stage.name in self.state.stages:
                 continue
             ckpt = self.run_dir.latest_checkpoint(stage.name)
             if ckpt is None:
@@ -524,7 +522,7 @@ class _Trainer:
             self.wall_before, self.t_start = float(cstate["wall_time_s"]), time.perf_counter()
             episodes_before = int(cstate["episodes_before"])
             buffer_n = self.replay_size(model)
-            self.state["resumes"].append({"session": self.session, "stage": stage.name, "step": model.num_timesteps,
+            self.state.resumes.append({"session": self.session, "stage": stage.name, "step": model.num_timesteps,
                                           "replay_buffer": buffer_n})
             run.write_evals(self.evals)
             self.say(f"{stage.name}: resumed from the checkpoint at step {model.num_timesteps} "
@@ -538,7 +536,7 @@ class _Trainer:
                                     critic_excitations=eval_env.n_muscles if carry else 0)
             attach_excitation_map(model, eval_env)
             if carry and stage_index == 1:
-                self.state.setdefault("handover", {})[f"{stage.name}_critic"] = carried = carry_critic(
+                self.state.handover[f"{stage.name}_critic"] = carried = carry_critic(
                     model, first_dir / "model.zip")
                 self.say(f"{stage.name}: starts with the {self.method.stages[0].name} stage's critics over "
                          f"excitations (entropy coefficient {carried.get('ent_coef', float('nan')):.3g})")
@@ -546,7 +544,7 @@ class _Trainer:
                 warm_start(model, init, actor_only=actor_only)
                 model.policy_warmup = True
             if handover:
-                self.state.setdefault("handover", {})[stage.name] = info = hand_over(
+                self.state.handover[stage.name] = info = hand_over(
                     model, vec, eval_env, read_npz(run.activations_file, hint="retrain the run"), cfg.handover,
                     cfg.seed + 1000 * stage_index)
                 self.say(f"{stage.name}: starts from the first stage's recording ({cfg.handover.mode}): "
@@ -560,7 +558,7 @@ class _Trainer:
                             if "critic_loss_last" in info else "")
                          + (f", the actor held for the first {cfg.handover.actor_delay} env steps"
                             if cfg.handover.actor_delay else ""))
-            episodes_before = int(self.state["episodes"])
+            episodes_before = int(self.state.episodes)
             self.evals = [r for r in self.evals if r["stage"] != stage.name]  # rows of a killed, uncheckpointed try
             self.say(f"{stage.name}: SAC on '{stage.representation}' ({model.action_space.shape[0]} actions, "
                      f"{model.observation_space.shape[0]} observations) for {budget} env steps on {self.envs.describe()}"
@@ -593,7 +591,7 @@ class _Trainer:
                     run.save_best(stage.name, model, {k: row[k] for k in ("env_steps", "stage_steps", "return_mean",
                                                                           "length_mean", "lengths")},
                                   save_extra=lambda d: save_normalizer(vec, d))
-            self.state["eval_env_steps"] += int(np.sum(res["lengths"]))
+            self.state.eval_env_steps += int(np.sum(res["lengths"]))
             run.write_evals(self.evals)
             for k in ("return_mean", "length_mean", "tracking_rms_mean"):
                 model.logger.record(f"eval/{k}", row[k])
@@ -652,7 +650,7 @@ class _Trainer:
         stage_evals = [r["return_mean"] for r in self.evals if r["stage"] == stage.name]
         learn_s = model.rollout_time_s + model.update_time_s  # this session's sampling + updates, no evaluations
         session_steps = n_steps - start_step
-        self.state["stages"][stage.name] = {
+        self.state.stages[stage.name] = {
             "representation": stage.representation, "action_dim": int(model.action_space.shape[0]),
             "obs_dim": int(model.observation_space.shape[0]), "env_steps": n_steps, "budget": budget,
             "episodes": model.episodes, "replay_buffer_size": self.replay_size(model),
@@ -664,12 +662,12 @@ class _Trainer:
             "update_time_s": model.update_time_s,
             "update_to_data_ratio": cfg.update_to_data_ratio,
         }
-        self.state["episodes"] = episodes_before + model.episodes
+        self.state.episodes = episodes_before + model.episodes
         if self.bar is not None:
             self.bar.n = offset + n_steps
             self.bar.refresh()
         # the stage is recorded as done before its checkpoints go: a kill in between resumes after the stage
-        self.state["done"].append(f"stage:{stage.name}")
+        self.state.done.append(f"stage:{stage.name}")
         self.save_state()
         run.drop_checkpoints(stage.name)
 
@@ -700,7 +698,7 @@ class _Trainer:
                                  transitions=cfg.handover.mode != "fresh")  # the second stage's first data
         save_npz_atomic(run.activations_file, **rec, muscle_names=np.asarray(env.muscle_names))
         kept_frames = int(np.sum(rec["kept"][rec["episode"]]))
-        self.state["record"] = {"steps": cfg.record.steps, "episodes": len(rec["kept"]),
+        self.state.record = {"steps": cfg.record.steps, "episodes": len(rec["kept"]),
                                 "kept_episodes": int(np.sum(rec["kept"])), "kept_frames": kept_frames,
                                 "return_threshold": float(rec["threshold"]),
                                 "return_mean": float(np.mean(rec["episode_returns"])),
@@ -729,7 +727,7 @@ class _Trainer:
                                "more (--set record.steps=...), keep more episodes (--set record.percentile=0) or "
                                "lower --latent-dim") from exc
         latent.save(run.latent_dir)
-        self.state["latent"] = {"kind": kind, "dim": lc.dim, "fit_on": lc.fit_on, "frames": len(frames),
+        self.state.latent = {"kind": kind, "dim": lc.dim, "fit_on": lc.fit_on, "frames": len(frames),
                                 "metrics": latent.metrics, "fit_info": latent.fit_info}
         self.timers["latent_fit"] += time.perf_counter() - t
         m = latent.metrics
@@ -758,16 +756,16 @@ class _Trainer:
             "max_eval_return": returns[best] if returns else None,
             "max_eval_return_env_steps": evals[best]["env_steps"] if returns else None,
             "final_eval_return": returns[-1] if returns else None,
-            "baselines": self.state.get("baselines"),
+            "baselines": self.state.baselines,
             "env_steps": env_steps, "env_steps_budget": sum(effective_budget(cfg, s) for s in self.method.stages),
             "wall_time_s": wall, "env_steps_per_s": env_steps / wall if wall > 0 else None,
-            "episodes": int(self.state["episodes"]), "evaluations": len(evals),
-            "eval_env_steps": int(self.state["eval_env_steps"]),
-            "stages": self.state["stages"], "record": self.state.get("record"), "latent": self.state.get("latent"),
+            "episodes": int(self.state.episodes), "evaluations": len(evals),
+            "eval_env_steps": int(self.state.eval_env_steps),
+            "stages": self.state.stages, "record": self.state.record, "latent": self.state.latent,
             "time_split_s": split,
             "update_to_data_ratio": cfg.update_to_data_ratio,
             "n_envs": cfg.n_envs, "device": cfg.device, "n_muscles": int(task.n_muscles),
-            "control_dt": float(task.control_dt), "sessions": self.session, "resumes": self.state["resumes"],
+            "control_dt": float(task.control_dt), "sessions": self.session, "resumes": self.state.resumes,
             "versions": {"mshuman": mshuman.__version__, "stable_baselines3": stable_baselines3.__version__},
         }
         self.run_dir.write_json("metrics.json", metrics)
