@@ -28,6 +28,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+from stable_baselines3.common.callbacks import CallbackList
+from stable_baselines3.common.logger import configure
 
 from mshuman.actions import (
     LatentModel,
@@ -277,6 +279,118 @@ def plan(config: TrainConfig) -> list[tuple[str, Stage | None, int]]:
     return steps
 
 
+class _StageSession:
+    """One stage in one session: its model and envs, its evaluations and checkpoints (SB3 callbacks run them),
+    and SB3's learn loop until the budget or a stop."""
+
+    def __init__(self, trainer: _Trainer, stage: Stage, offset: int, model, vec, eval_env, episodes_before: int,
+                 replay_seq: int):
+        self.trainer, self.stage, self.offset = trainer, stage, offset
+        self.model, self.vec, self.eval_env = model, vec, eval_env
+        self.episodes_before = episodes_before
+        self.replay = {"seq": replay_seq}  # the replay file the last checkpoint holds (and the step it was made at)
+        self.normalize = vec.normalize_obs if trainer.config.normalize_obs else (lambda o: o)
+        self.eval_seed = evaluation_seed(trainer.config)
+        self.stage_timers = {"evaluation": 0.0, "checkpoints": 0.0}
+        self.limit: StopCallback | None = None
+        cfg = trainer.config
+        model.set_logger(configure(str(trainer.run_dir.stage_dir(stage.name) / "tb"), ["tensorboard"]))
+        model.update_threads = cfg.update_thread_count(trainer.cores)
+        model.overlap_with(vec if cfg.overlap_updates else None)
+        self.start_step = int(model.num_timesteps)
+        trainer.rate_from = (offset + self.start_step, time.perf_counter())
+        trainer.restart_bar(offset + self.start_step)
+        self.sim0 = trainer.envs.step_time_s()
+
+    def stopping(self) -> bool:
+        return self.limit is not None and self.limit.requested is not None
+
+    def timers(self) -> dict:
+        """Timers of completed work plus this stage's (this session's part)."""
+        t = dict(self.trainer.timers)
+        t["simulation"] += self.trainer.envs.step_time_s() - self.sim0
+        t["updates"] += self.model.update_time_s
+        t["evaluation"] += self.stage_timers["evaluation"]
+        t["checkpoints"] += self.stage_timers["checkpoints"]
+        return t
+
+    def evaluate(self, step: int) -> None:
+        """The deterministic policy on the run's evaluation episodes at global env step ``step``: a row of
+        eval.csv, the stage's ``best/`` when it is the best yet, TensorBoard scalars and a log line."""
+        tr, model, name, run = self.trainer, self.model, self.stage.name, self.trainer.run_dir
+        t = time.perf_counter()
+        res = evaluate_episodes(self.eval_env, lambda o: model.predict(self.normalize(o), deterministic=True)[0],
+                                tr.config.eval.episodes, seed=self.eval_seed)
+        row = {"env_steps": int(step), "stage": name, "stage_steps": int(model.num_timesteps),
+               "return_mean": res["return_mean"], "return_std": res["return_std"],
+               "return_min": float(np.min(res["returns"])), "return_max": float(np.max(res["returns"])),
+               "length_mean": res["length_mean"], "tracking_rms_mean": res["tracking_rms_mean"],
+               "diverged": int(np.sum(res["diverged"])), "wall_time_s": tr.elapsed(),
+               "returns": [float(r) for r in res["returns"]], "lengths": [int(n) for n in res["lengths"]]}
+        best = max((r["return_mean"] for r in tr.evals if r["stage"] == name), default=-np.inf)
+        tr.evals.append(row)
+        if row["return_mean"] > best:  # the stage's best policy so far, kept beside the final one
+            with _finish_write(tr.say, self.stopping):
+                run.save_best(name, model, {k: row[k] for k in ("env_steps", "stage_steps", "return_mean",
+                                                                "length_mean", "lengths")},
+                              save_extra=lambda d: save_normalizer(self.vec, d))
+        tr.state.eval_env_steps += int(np.sum(res["lengths"]))
+        run.write_evals(tr.evals)
+        for k in ("return_mean", "length_mean", "tracking_rms_mean"):
+            model.logger.record(f"eval/{k}", row[k])
+        model.logger.dump(step=int(step))
+        dt = time.perf_counter() - t
+        self.stage_timers["evaluation"] += dt
+        tr.say(f"eval @ {step} env steps ({name}): return {row['return_mean']:.2f} ± {row['return_std']:.2f}, "
+               f"length {row['length_mean']:.0f}, tracking rms {row['tracking_rms_mean']:.3f} rad ({dt:.1f} s)"
+               f"{tr.estimate(int(step))}")
+
+    def save_checkpoint(self) -> None:
+        """A checkpoint of the stage at its current step (once per step), written so that a kill loses nothing."""
+        tr, model, run, replay = self.trainer, self.model, self.trainer.run_dir, self.replay
+        if replay.get("step") == int(model.num_timesteps):
+            return  # this step's checkpoint is written (the time limit right after a periodic checkpoint)
+        replay["step"] = int(model.num_timesteps)
+        t = time.perf_counter()
+        state = {"step": int(model.num_timesteps), "evals": tr.evals, "wall_time_s": tr.elapsed(),
+                 "timers": self.timers(), "episodes_before": self.episodes_before, "session": tr.session}
+        with _finish_write(tr.say, self.stopping):
+            _, replay["seq"] = run.save_checkpoint(self.stage.name, int(model.num_timesteps), model, state,
+                                                   save_extra=lambda d: (save_normalizer(self.vec, d),
+                                                                         save_sampling_state(model, self.vec, d)),
+                                                   replay_upto=replay["seq"], replay=tr.algo.off_policy)
+        self.stage_timers["checkpoints"] += time.perf_counter() - t
+        run.log(f"checkpoint {self.stage.name} @ {model.num_timesteps} ({time.perf_counter() - t:.1f} s)")
+
+    def learn(self, resumed: bool) -> None:
+        """SB3's learn loop to the stage's budget with the evaluation, checkpoint and stop callbacks; a stop
+        (time limit, Ctrl-C) raises :class:`_Stopped` after its checkpoint."""
+        tr, model, cfg, name = self.trainer, self.model, self.trainer.config, self.stage.name
+        last_eval = max([r["env_steps"] for r in tr.evals if r["stage"] == name], default=-1)
+        self.limit = limit = StopCallback(self.save_checkpoint, tr.deadline if tr.deadline is not None else math.inf)
+        callbacks = CallbackList([
+            ProgressCallback(tr.bar if tr.progress else None, self.offset, self.episodes_before),
+            EvalCallback(self.evaluate, cfg.eval.freq, self.offset,
+                         next_multiple(max(last_eval, self.offset), cfg.eval.freq)),
+            CheckpointCallback(self.save_checkpoint, cfg.checkpoint_freq, int(model.num_timesteps)),
+            limit,  # after CheckpointCallback: its hook runs first, and a checkpoint of the same step is not repeated
+        ])
+        remaining = effective_budget(cfg, self.stage) - int(model.num_timesteps)
+        if tr.bar is not None:
+            tr.bar.set_description(f"{name} ({self.stage.representation})")
+        if remaining > 0:
+            with _graceful_interrupt(limit, tr.say):
+                # SB3 writes its rollout/ and train/ scalars every log_interval episodes: 4 per env. A fixed 4 made
+                # 64 envs of 2-3-step early episodes write TensorBoard 6-7 times per vector step (0.44 ms each,
+                # 45 % of the main process's own work between steps: cProfile, benchmarks/README.md)
+                model.learn(remaining, callback=callbacks, reset_num_timesteps=not resumed,
+                            log_interval=4 * cfg.n_envs)
+        if limit.stopped:
+            tr.timers = dict(read_run_file(tr.run_dir.latest_checkpoint(name) / "state.json")["timers"])
+            raise _Stopped(limit.reason)
+        tr.stop_request = limit.requested
+
+
 class _Trainer:
     def __init__(self, config: TrainConfig, run: RunDirectory, progress: bool, time_limit_s: float | None = None):
         self.config, self.run_dir, self.progress = config, run, progress
@@ -482,177 +596,117 @@ class _Trainer:
         return path, bool(packed.get("actor_only"))
 
     def run_stage(self, stage: Stage, offset: int) -> None:
-        from stable_baselines3.common.callbacks import CallbackList
-        from stable_baselines3.common.logger import configure
-
+        """Train ``stage`` (its global env steps start at ``offset``) from its checkpoint or from the start, to
+        its budget or until the session stops (:class:`_Stopped`, with a checkpoint)."""
         cfg, run = self.config, self.run_dir
-        sdir = run.stage_dir(stage.name)
-        sdir.mkdir(parents=True, exist_ok=True)
-        budget = effective_budget(cfg, stage)
-        stage_index = [s.name for s in self.method.stages].index(stage.name)
+        run.stage_dir(stage.name).mkdir(parents=True, exist_ok=True)
+        index = [s.name for s in self.method.stages].index(stage.name)
         rep_dir = self.representation_dir(stage)
         eval_env = load_representation(self.envs.eval_task(), rep_dir)
-        vec = self.envs.training_vec_env(rep_dir, sdir / "monitor", self.session)
+        vec = self.envs.training_vec_env(rep_dir, run.stage_dir(stage.name) / "monitor", self.session)
         ckpt = run.latest_checkpoint(stage.name)
-        init, actor_only = (self.init_source(stage, rep_dir) if ckpt is None and stage_index == 0 and cfg.init_from
+        init, actor_only = (self.init_source(stage, rep_dir) if ckpt is None and index == 0 and cfg.init_from
                             else (None, False))
         # a second stage that starts from the first's recording (mshuman.training.handover), on a fresh start
-        handover = ckpt is None and stage_index == 1 and cfg.handover.mode != "fresh"
+        handover = ckpt is None and index == 1 and cfg.handover.mode != "fresh"
         # running observation statistics, restored from the checkpoint (or the warm start's policy, or the first
         # stage's when the second starts from its recording)
         first_dir = run.stage_dir(self.method.stages[0].name)
         vec = wrap_normalizer(vec, cfg, ckpt if ckpt is not None else init.parent if init is not None
                               else first_dir if handover else None)
-        normalize = vec.normalize_obs if cfg.normalize_obs else (lambda o: o)
         if ckpt is not None:
-            cstate = read_run_file(ckpt / "state.json")
-            model = self.algo.load(ckpt / "model.zip", env=vec, device=cfg.device, force_reset=False)
-            attach_excitation_map(model, eval_env)
-            replay_seq = cstate.get("replay_seq")
-            if not self.algo.off_policy:
-                replay_seq = -1
-            elif replay_seq is None:
-                raise MshumanError(f"{ckpt / 'state.json'} names no replay-buffer file (replay_seq): the checkpoint "
-                                   "is damaged; restore it from a copy of the run, or retrain the stage")
-            else:
-                run.replay_store(stage.name).load_into(model.replay_buffer, int(replay_seq))
-            restore_sampling_state(model, vec, ckpt)  # exact: as if never interrupted
-            self.evals = cstate["evals"]
-            self.timers = dict(cstate["timers"])
-            self.wall_before, self.t_start = float(cstate["wall_time_s"]), time.perf_counter()
-            episodes_before = int(cstate["episodes_before"])
-            buffer_n = self.replay_size(model)
-            self.state.resumes.append({"session": self.session, "stage": stage.name, "step": model.num_timesteps,
-                                          "replay_buffer": buffer_n})
-            run.write_evals(self.evals)
-            self.say(f"{stage.name}: resumed from the checkpoint at step {model.num_timesteps} "
-                     f"(replay buffer {buffer_n} transitions)")
+            model, replay_seq, episodes_before = self._resumed_model(stage, ckpt, vec, eval_env)
         else:
-            replay_seq = -1
-            # a buffer for the stage's own transitions and, starting from the recording, those as well
-            carry = cfg.handover.critic == "carry" and self.method.two_stage
-            model = self.algo.build(cfg, vec, budget + (cfg.record.steps if handover else 0),
-                                    cfg.seed + 1000 * stage_index,
-                                    critic_excitations=eval_env.n_muscles if carry else 0)
-            attach_excitation_map(model, eval_env)
-            if carry and stage_index == 1:
-                self.state.handover[f"{stage.name}_critic"] = carried = carry_critic(
-                    model, first_dir / "model.zip")
-                self.say(f"{stage.name}: starts with the {self.method.stages[0].name} stage's critics over "
-                         f"excitations (entropy coefficient {carried.get('ent_coef', float('nan')):.3g})")
-            if init is not None:
-                warm_start(model, init, actor_only=actor_only)
-                model.policy_warmup = True
-            if handover:
-                self.state.handover[stage.name] = info = hand_over(
-                    model, vec, eval_env, read_npz(run.activations_file, hint="retrain the run"), cfg.handover,
-                    cfg.seed + 1000 * stage_index)
-                self.say(f"{stage.name}: starts from the first stage's recording ({cfg.handover.mode}): "
-                         f"{info['transitions']} relabelled transitions in the replay buffer (decoded excitations "
-                         f"within RMS {info['relabel_rmse']:.4f} of the recorded; the latent alone "
-                         f"{info['latent_rmse'] if info['latent_rmse'] is not None else float('nan'):.4f})"
-                         + (f", actor cloned (NLL per action {info['nll_before']:.3f} -> {info['nll_after']:.3f}, "
-                            f"mean |action error| {info['action_mae_after']:.3f})" if "nll_after" in info else "")
-                         + (f", critic warmed up for {cfg.handover.critic_warmup} gradient steps (loss "
-                            f"{info['critic_loss_first']:.3g} -> {info['critic_loss_last']:.3g})"
-                            if "critic_loss_last" in info else "")
-                         + (f", the actor held for the first {cfg.handover.actor_delay} env steps"
-                            if cfg.handover.actor_delay else ""))
+            model, replay_seq = self._new_model(stage, index, vec, eval_env, init, actor_only, handover), -1
             episodes_before = int(self.state.episodes)
             self.evals = [r for r in self.evals if r["stage"] != stage.name]  # rows of a killed, uncheckpointed try
-            self.say(f"{stage.name}: SAC on '{stage.representation}' ({model.action_space.shape[0]} actions, "
-                     f"{model.observation_space.shape[0]} observations) for {budget} env steps on {self.envs.describe()}"
-                     + (f", starting from the policy {init}" if init is not None else ""))
-        model.set_logger(configure(str(sdir / "tb"), ["tensorboard"]))
-        model.update_threads = cfg.update_thread_count(self.cores)
-        model.overlap_with(vec if cfg.overlap_updates else None)
-        start_step = int(model.num_timesteps)
-        self.rate_from = (offset + start_step, time.perf_counter())
-        self.restart_bar(offset + start_step)
-        sim0 = self.envs.step_time_s()
-        eval_seed = evaluation_seed(cfg)
-        stage_timers = {"evaluation": 0.0, "checkpoints": 0.0}
-        replay = {"seq": replay_seq}  # the replay file the last checkpoint holds
+        session = _StageSession(self, stage, offset, model, vec, eval_env, episodes_before, replay_seq)
+        session.learn(resumed=ckpt is not None)
+        self._finish_stage(session)
 
-        def evaluate(step: int) -> None:
-            t = time.perf_counter()
-            res = evaluate_episodes(eval_env, lambda o: model.predict(normalize(o), deterministic=True)[0],
-                                    cfg.eval.episodes, seed=eval_seed)
-            row = {"env_steps": int(step), "stage": stage.name, "stage_steps": int(model.num_timesteps),
-                   "return_mean": res["return_mean"], "return_std": res["return_std"],
-                   "return_min": float(np.min(res["returns"])), "return_max": float(np.max(res["returns"])),
-                   "length_mean": res["length_mean"], "tracking_rms_mean": res["tracking_rms_mean"],
-                   "diverged": int(np.sum(res["diverged"])), "wall_time_s": self.elapsed(),
-                   "returns": [float(r) for r in res["returns"]], "lengths": [int(n) for n in res["lengths"]]}
-            best = max((r["return_mean"] for r in self.evals if r["stage"] == stage.name), default=-np.inf)
-            self.evals.append(row)
-            if row["return_mean"] > best:  # the stage's best policy so far, kept beside the final one
-                with _finish_write(self.say, lambda: limit.requested is not None):
-                    run.save_best(stage.name, model, {k: row[k] for k in ("env_steps", "stage_steps", "return_mean",
-                                                                          "length_mean", "lengths")},
-                                  save_extra=lambda d: save_normalizer(vec, d))
-            self.state.eval_env_steps += int(np.sum(res["lengths"]))
-            run.write_evals(self.evals)
-            for k in ("return_mean", "length_mean", "tracking_rms_mean"):
-                model.logger.record(f"eval/{k}", row[k])
-            model.logger.dump(step=int(step))
-            dt = time.perf_counter() - t
-            stage_timers["evaluation"] += dt
-            self.say(f"eval @ {step} env steps ({stage.name}): return {row['return_mean']:.2f} ± "
-                     f"{row['return_std']:.2f}, length {row['length_mean']:.0f}, tracking rms "
-                     f"{row['tracking_rms_mean']:.3f} rad ({dt:.1f} s){self.estimate(int(step))}")
+    def _resumed_model(self, stage: Stage, ckpt: Path, vec, eval_env) -> tuple:
+        """The stage's model as its checkpoint ``ckpt`` left it (replay buffer and sampling state too: exact);
+        returns it, the replay file it holds and the episodes finished before the stage."""
+        cfg, run = self.config, self.run_dir
+        cstate = read_run_file(ckpt / "state.json")
+        model = self.algo.load(ckpt / "model.zip", env=vec, device=cfg.device, force_reset=False)
+        attach_excitation_map(model, eval_env)
+        replay_seq = cstate.get("replay_seq")
+        if not self.algo.off_policy:
+            replay_seq = -1
+        elif replay_seq is None:
+            raise MshumanError(f"{ckpt / 'state.json'} names no replay-buffer file (replay_seq): the checkpoint "
+                               "is damaged; restore it from a copy of the run, or retrain the stage")
+        else:
+            run.replay_store(stage.name).load_into(model.replay_buffer, int(replay_seq))
+        restore_sampling_state(model, vec, ckpt)  # exact: as if never interrupted
+        self.evals = cstate["evals"]
+        self.timers = dict(cstate["timers"])
+        self.wall_before, self.t_start = float(cstate["wall_time_s"]), time.perf_counter()
+        buffer_n = self.replay_size(model)
+        self.state.resumes.append({"session": self.session, "stage": stage.name, "step": model.num_timesteps,
+                                   "replay_buffer": buffer_n})
+        run.write_evals(self.evals)
+        self.say(f"{stage.name}: resumed from the checkpoint at step {model.num_timesteps} "
+                 f"(replay buffer {buffer_n} transitions)")
+        return model, int(replay_seq), int(cstate["episodes_before"])
 
-        def save_checkpoint() -> None:
-            if replay.get("step") == int(model.num_timesteps):
-                return  # this step's checkpoint is written (the time limit right after a periodic checkpoint)
-            replay["step"] = int(model.num_timesteps)
-            t = time.perf_counter()
-            timers = self.current_timers(model, sim0, stage_timers)
-            state = {"step": int(model.num_timesteps), "evals": self.evals, "wall_time_s": self.elapsed(),
-                     "timers": timers, "episodes_before": episodes_before, "session": self.session}
-            with _finish_write(self.say, lambda: limit.requested is not None):
-                _, replay["seq"] = run.save_checkpoint(stage.name, int(model.num_timesteps), model, state,
-                                                       save_extra=lambda d: (save_normalizer(vec, d),
-                                                                             save_sampling_state(model, vec, d)),
-                                                       replay_upto=replay["seq"], replay=self.algo.off_policy)
-            stage_timers["checkpoints"] += time.perf_counter() - t
-            run.log(f"checkpoint {stage.name} @ {model.num_timesteps} ({time.perf_counter() - t:.1f} s)")
+    def _new_model(self, stage: Stage, index: int, vec, eval_env, init: Path | None, actor_only: bool,
+                   handover: bool):
+        """A new model of the stage: SAC built from the config, then started from another policy (``init``), the
+        first stage's critics (``handover.critic = carry``) and recording (``handover``), as the run says."""
+        cfg, run = self.config, self.run_dir
+        budget = effective_budget(cfg, stage)
+        carry = cfg.handover.critic == "carry" and self.method.two_stage
+        # a buffer for the stage's own transitions and, starting from the recording, those as well
+        model = self.algo.build(cfg, vec, budget + (cfg.record.steps if handover else 0), cfg.seed + 1000 * index,
+                                critic_excitations=eval_env.n_muscles if carry else 0)
+        attach_excitation_map(model, eval_env)
+        if carry and index == 1:
+            self.state.handover[f"{stage.name}_critic"] = carried = carry_critic(
+                model, run.stage_dir(self.method.stages[0].name) / "model.zip")
+            self.say(f"{stage.name}: starts with the {self.method.stages[0].name} stage's critics over "
+                     f"excitations (entropy coefficient {carried.get('ent_coef', float('nan')):.3g})")
+        if init is not None:
+            warm_start(model, init, actor_only=actor_only)
+            model.policy_warmup = True
+        if handover:
+            self.state.handover[stage.name] = info = hand_over(
+                model, vec, eval_env, read_npz(run.activations_file, hint="retrain the run"), cfg.handover,
+                cfg.seed + 1000 * index)
+            self.say(f"{stage.name}: starts from the first stage's recording ({cfg.handover.mode}): "
+                     f"{info['transitions']} relabelled transitions in the replay buffer (decoded excitations "
+                     f"within RMS {info['relabel_rmse']:.4f} of the recorded; the latent alone "
+                     f"{info['latent_rmse'] if info['latent_rmse'] is not None else float('nan'):.4f})"
+                     + (f", actor cloned (NLL per action {info['nll_before']:.3f} -> {info['nll_after']:.3f}, "
+                        f"mean |action error| {info['action_mae_after']:.3f})" if "nll_after" in info else "")
+                     + (f", critic warmed up for {cfg.handover.critic_warmup} gradient steps (loss "
+                        f"{info['critic_loss_first']:.3g} -> {info['critic_loss_last']:.3g})"
+                        if "critic_loss_last" in info else "")
+                     + (f", the actor held for the first {cfg.handover.actor_delay} env steps"
+                        if cfg.handover.actor_delay else ""))
+        self.say(f"{stage.name}: SAC on '{stage.representation}' ({model.action_space.shape[0]} actions, "
+                 f"{model.observation_space.shape[0]} observations) for {budget} env steps on {self.envs.describe()}"
+                 + (f", starting from the policy {init}" if init is not None else ""))
+        return model
 
-        last_eval = max([r["env_steps"] for r in self.evals if r["stage"] == stage.name], default=-1)
-        limit = StopCallback(save_checkpoint, self.deadline if self.deadline is not None else math.inf)
-        callbacks = CallbackList([
-            ProgressCallback(self.bar if self.progress else None, offset, episodes_before),
-            EvalCallback(evaluate, cfg.eval.freq, offset, next_multiple(max(last_eval, offset), cfg.eval.freq)),
-            CheckpointCallback(save_checkpoint, cfg.checkpoint_freq, int(model.num_timesteps)),
-            limit,  # after CheckpointCallback: its hook runs first, and a checkpoint of the same step is not repeated
-        ])
-        remaining = budget - int(model.num_timesteps)
-        if self.bar is not None:
-            self.bar.set_description(f"{stage.name} ({stage.representation})")
-        if remaining > 0:
-            with _graceful_interrupt(limit, self.say):
-                # SB3 writes its rollout/ and train/ scalars every log_interval episodes: 4 per env. A fixed 4 made
-                # 64 envs of 2-3-step early episodes write TensorBoard 6-7 times per vector step (0.44 ms each,
-                # 45 % of the main process's own work between steps: cProfile, benchmarks/README.md)
-                model.learn(remaining, callback=callbacks, reset_num_timesteps=ckpt is None,
-                            log_interval=4 * cfg.n_envs)
-        if limit.stopped:
-            self.timers = dict(read_run_file(run.latest_checkpoint(stage.name) / "state.json")["timers"])
-            raise _Stopped(limit.reason)
-        self.stop_request = limit.requested
-        if not self.evals or self.evals[-1]["env_steps"] != offset + model.num_timesteps:
-            evaluate(offset + int(model.num_timesteps))
-        self.timers = self.current_timers(model, sim0, stage_timers)
+    def _finish_stage(self, session: _StageSession) -> None:
+        """After the stage's budget: its last evaluation, final model and summary; the stage recorded as done."""
+        stage, model, run = session.stage, session.model, self.run_dir
+        if not self.evals or self.evals[-1]["env_steps"] != session.offset + model.num_timesteps:
+            session.evaluate(session.offset + int(model.num_timesteps))
+        self.timers = session.timers()
         with _finish_write(self.say):
-            save_normalizer(vec, sdir)
+            save_normalizer(session.vec, run.stage_dir(stage.name))
             run.save_model(stage.name, model)
         n_steps = int(model.num_timesteps)
         stage_evals = [r["return_mean"] for r in self.evals if r["stage"] == stage.name]
         learn_s = model.rollout_time_s + model.update_time_s  # this session's sampling + updates, no evaluations
-        session_steps = n_steps - start_step
+        session_steps = n_steps - session.start_step
         self.state.stages[stage.name] = {
             "representation": stage.representation, "action_dim": int(model.action_space.shape[0]),
-            "obs_dim": int(model.observation_space.shape[0]), "env_steps": n_steps, "budget": budget,
+            "obs_dim": int(model.observation_space.shape[0]), "env_steps": n_steps,
+            "budget": effective_budget(self.config, stage),
             "episodes": model.episodes, "replay_buffer_size": self.replay_size(model),
             "gradient_steps": model.gradient_steps_done, "max_eval_return": max(stage_evals) if stage_evals else None,
             "final_eval_return": stage_evals[-1] if stage_evals else None,
@@ -660,11 +714,11 @@ class _Trainer:
             "training_env_steps_per_s": session_steps / learn_s if learn_s > 0 else None,
             "session_env_steps": session_steps, "rollout_time_s": model.rollout_time_s,  # the same session's
             "update_time_s": model.update_time_s,
-            "update_to_data_ratio": cfg.update_to_data_ratio,
+            "update_to_data_ratio": self.config.update_to_data_ratio,
         }
-        self.state.episodes = episodes_before + model.episodes
+        self.state.episodes = session.episodes_before + model.episodes
         if self.bar is not None:
-            self.bar.n = offset + n_steps
+            self.bar.n = session.offset + n_steps
             self.bar.refresh()
         # the stage is recorded as done before its checkpoints go: a kill in between resumes after the stage
         self.state.done.append(f"stage:{stage.name}")
@@ -674,15 +728,6 @@ class _Trainer:
     def replay_size(self, model) -> int | None:
         """Transitions in the model's replay buffer (None for an on-policy algorithm, which keeps none)."""
         return int(model.replay_buffer.size() * self.config.n_envs) if self.algo.off_policy else None
-
-    def current_timers(self, model, sim0: float, stage_timers: dict) -> dict:
-        """Timers of completed work plus the running stage's (this session's part)."""
-        t = dict(self.timers)
-        t["simulation"] += self.envs.step_time_s() - sim0
-        t["updates"] += model.update_time_s
-        t["evaluation"] += stage_timers["evaluation"]
-        t["checkpoints"] += stage_timers["checkpoints"]
-        return t
 
     # ---- record + fit ----------------------------------------------------------------------------------
     def record(self) -> None:
