@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from mshuman.errors import MshumanError
+
 
 @pytest.mark.parametrize("fixture", ["walk_ms", "exo_myo"])
 def test_a_restored_task_steps_exactly_as_the_original(fixture, request):
@@ -94,20 +96,12 @@ def harness_myo():
     env.close()
 
 
-def test_a_checkpoint_with_the_reference_rows_of_an_earlier_version_restores(walk_ms):
-    """Checkpoints before the packed step also held the reference table and rows (``_chunk_q``, ``_ref_now`` ...):
-    set_state ignores them and evaluates the table again, so the resumed steps are the same."""
+def test_a_saved_state_with_fields_the_task_does_not_keep_is_refused(walk_ms):
+    """A state with episode fields this task does not keep (another task's, or the reference rows that
+    checkpoints before the packed step held) is refused by name, never half restored."""
     env = walk_ms.unwrapped
     env.reset(seed=8)
-    rng = np.random.default_rng(8)
-    actions = rng.random((10, env.action_space.shape[0])).astype(np.float32)
-    for a in actions[:4]:
-        env.step(a)
     state = env.get_state()
-    old = {**state, "episode": {**state["episode"], "_chunk_start": 5, "_chunk_q": np.zeros((3, env.model.nq)),
-                                "_chunk_v": np.zeros((3, env.model.nv)), "_ref_now": None, "_ref_next": None}}
-    after = [env.step(a) for a in actions[4:]]
-    env.set_state(old)
-    again = [env.step(a) for a in actions[4:]]
-    for (o1, r1, *_), (o2, r2, *_) in zip(after, again):
-        assert np.array_equal(o1, o2) and r1 == r2
+    old = {**state, "episode": {**state["episode"], "_chunk_q": np.zeros((3, env.model.nq)), "_ref_now": None}}
+    with pytest.raises(MshumanError, match="holds _chunk_q, _ref_now, which WalkEnv does not keep"):
+        env.set_state(old)

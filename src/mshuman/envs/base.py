@@ -448,9 +448,13 @@ class MuscleEnv(gym.Env):
         mujoco.mj_setState(self.model, self.data, mj, spec)
         mujoco.mj_forward(self.model, self.data)
         self.data.warning.number[:] = state["warnings"]
+        unknown = sorted(set(state["episode"]) - set(self.EPISODE_STATE))
+        if unknown:
+            raise MshumanError(f"saved env state holds {', '.join(unknown)}, which {type(self).__name__} does not "
+                               "keep: the checkpoint is of another task or version; resume it with the version "
+                               "that wrote it, or retrain the stage")
         for k, v in state["episode"].items():
-            if k in self.EPISODE_STATE:  # an earlier version's checkpoint also holds its reference table
-                setattr(self, k, copy.deepcopy(v))
+            setattr(self, k, copy.deepcopy(v))
         self._load_reference(self._steps)
         self.np_random.bit_generator.state = copy.deepcopy(state["rng"])
 
