@@ -70,12 +70,12 @@ def test_representations_apply_and_save_their_mapping(mapping, stand_in, tmp_pat
     assert lat.mapping is None  # the fitted decoder is the latent representation's mapping
 
 
-def test_a_representation_saved_before_mappings_loads_as_affine(stand_in, tmp_path):
+def test_a_saved_representation_without_its_mapping_is_refused_by_name(stand_in, tmp_path):
     path = MuscleActions(stand_in, mapping="sigmoid").save(tmp_path / "old")
     meta = json.loads((path / META_FILE).read_text())
     del meta["mapping"]
     (path / META_FILE).write_text(json.dumps(meta))
-    rep = load_representation(stand_in, path)
-    assert rep.mapping == "affine" and np.allclose(rep.decode(np.zeros((1, rep.dim))), 0.5)
+    with pytest.raises(MshumanError, match="representation.json has no 'mapping'"):
+        load_representation(stand_in, path)  # never guessed: affine and sigmoid act differently
     with pytest.raises(MshumanError, match="unknown excitation mapping"):
         MuscleActions(stand_in, mapping="linear")

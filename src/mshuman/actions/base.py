@@ -190,11 +190,11 @@ class ActionRepresentation(gym.ActionWrapper):
 
     @classmethod
     def _from_saved(cls, env: gym.Env, meta: dict, path: Path) -> ActionRepresentation:
-        return cls(env, **{k: meta[k] for k in cls._param_names() if k in meta})
+        return cls(env, **{k: saved(meta, k, path) for k in cls._param_names()})
 
     @classmethod
     def _param_names(cls) -> tuple[str, ...]:
-        return ("mapping",)  # representations saved before mappings existed used "affine" (the default)
+        return ("mapping",)
 
     @classmethod
     def load(cls, env: gym.Env, path: str | Path) -> ActionRepresentation:
@@ -211,6 +211,15 @@ REPRESENTATIONS: dict[str, type[ActionRepresentation]] = {}
 def register_representation(cls: type[ActionRepresentation]) -> type[ActionRepresentation]:
     REPRESENTATIONS[cls.kind] = cls
     return cls
+
+
+def saved(meta: dict, key: str, path: str | Path):
+    """Field ``key`` of a saved representation's ``representation.json`` (``meta``, read from ``path``); a file
+    without it is refused by name."""
+    if key not in meta:
+        raise MshumanError(f"{Path(path) / META_FILE} has no {key!r}: it is damaged or not written by this "
+                           "version; save the representation again (retrain the stage)")
+    return meta[key]
 
 
 def read_meta(path: str | Path) -> dict:

@@ -24,6 +24,7 @@ from mshuman.actions.base import (
     as_batch,
     clip,
     register_representation,
+    saved,
 )
 from mshuman.actions.latent import LatentModel
 from mshuman.errors import MshumanError
@@ -81,4 +82,5 @@ class SarActions(ActionRepresentation):
 
     @classmethod
     def _from_saved(cls, env: gym.Env, meta: dict, path: Path) -> SarActions:
-        return cls(env, LatentModel.load(path / "latent"), phi=meta["phi"], mapping=meta.get("mapping", "affine"))
+        return cls(env, LatentModel.load(path / "latent"), phi=saved(meta, "phi", path),
+                   mapping=saved(meta, "mapping", path))

@@ -27,6 +27,7 @@ from mshuman.actions.base import (
     clip,
     constant_like,
     register_representation,
+    saved,
 )
 from mshuman.errors import MshumanError
 
@@ -106,4 +107,4 @@ class SynergyActions(ActionRepresentation):
     @classmethod
     def _from_saved(cls, env: gym.Env, meta: dict, path: Path) -> SynergyActions:
         return cls(env, weights=meta.get("weights") or None, clusters=meta.get("clusters"),
-                   mapping=meta.get("mapping", "affine"))
+                   mapping=saved(meta, "mapping", path))
