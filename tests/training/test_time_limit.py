@@ -167,3 +167,11 @@ def test_a_ctrl_c_outside_a_stage_says_what_was_kept_in_one_line(tmp_path, monke
                                           r"yet \(a resume starts it again\); continue with: mshuman train --resume"):
         train(tiny_config("walk", "tsht"), run, progress=False)
     assert "stopped at once" in (run / "train.log").read_text()
+
+
+@pytest.mark.parametrize("seconds, said", [(45, "45 s"), (90, "90 s"), (150, "2 min"), (3600, "60 min"),
+                                           (7200, "2.0 h"), (200_000, "2.3 days")])
+def test_a_wall_time_is_said_in_the_unit_it_was_given_near(seconds, said):
+    from mshuman.training.runner import duration
+
+    assert duration(seconds) == said  # a 90 s limit is not "2 min"

@@ -71,29 +71,30 @@ def make_task(config) -> gym.Env:
         raise MshumanError(f"{gym_id} does not accept the options {sorted(config.make_kwargs())}: {exc}") from exc
 
 
-def release_build_memory(task: gym.Env) -> None:
+def release_build_memory(task: gym.Env, trim: bool = True) -> None:
     """Free what only building the task needed: the model's ``MjSpec`` (kept by ``LoadedModel`` for edits and
-    export, which a training worker never does) and the C heap the compilers left behind (glibc's
-    ``malloc_trim``, where there is one). On the legs model this takes a worker from 820 to about 600 MB (measured)."""
-    import ctypes
+    export, which a training worker never does) and, with ``trim``, the C heap the compilers left behind
+    (:func:`mshuman.training.workers.trim_heap`). On the legs model this takes a worker from 820 to about 600 MB
+    (measured). A worker process of many envs trims once, after building them all (each trim walks the whole
+    heap: per env it made 64 full-body envs take 0.15 s more each, measured)."""
     import dataclasses
-    import gc
+
+    from mshuman.training.workers import trim_heap
 
     base = task.unwrapped
     loaded = getattr(base, "loaded", None)
     if loaded is not None and getattr(loaded, "spec", None) is not None:
         base.loaded = dataclasses.replace(loaded, spec=None)
     del loaded  # the last reference to the spec
-    gc.collect()
-    try:
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
-    except (OSError, AttributeError):  # not glibc: the memory is freed, only not handed back to the system
-        pass
+    if trim:
+        trim_heap()
 
 
-def _stage_env(config_dict: dict, rep_dir: str, monitor_file: str | None, base: gym.Env | None = None) -> gym.Env:
-    """One training env of a stage (runs in the worker process for ``subproc``, which frees what building the
-    task needed: :func:`release_build_memory`)."""
+def _stage_env(config_dict: dict, rep_dir: str, monitor_file: str | None, base: gym.Env | None = None,
+               trim: bool = True) -> gym.Env:
+    """One training env of a stage (runs in the worker process for ``subproc`` and ``workers``, which frees what
+    building the task needed: :func:`release_build_memory`; ``trim`` False where the worker trims its heap once
+    after all its envs)."""
     from stable_baselines3.common.monitor import Monitor
 
     from mshuman.actions import load_representation
@@ -101,7 +102,7 @@ def _stage_env(config_dict: dict, rep_dir: str, monitor_file: str | None, base: 
 
     if base is None:
         task = make_task(TrainConfig.from_dict(config_dict))
-        release_build_memory(task)
+        release_build_memory(task, trim=trim)
         base = StepTimer(task)
     env = load_representation(base, rep_dir)
     return Monitor(env, filename=monitor_file)
@@ -196,7 +197,7 @@ class RunEnvs:
 
             workers = cfg.worker_count(self.cores)
             check_worker_memory(workers, envs=cfg.n_envs)
-            fns = [partial(_stage_env, cfg.to_dict(), str(rep_dir), f) for f in files]
+            fns = [partial(_stage_env, cfg.to_dict(), str(rep_dir), f, trim=False) for f in files]  # trimmed once
             # a worker polls between steps only where a core is free for it (mshuman.training.workers)
             spin = SPIN_S if self.cores is None or self.cores.spare >= workers - 0.5 else 0.0
             self._vec = WorkerVecEnv(fns, workers, spin_s=spin)

@@ -220,7 +220,7 @@ def _check_disk(config: TrainConfig, path: Path | str, what: str) -> None:
 
 def duration(seconds: float) -> str:
     """A wall time for the log: "45 s", "12 min", "3.4 h" or "2.1 days"."""
-    if seconds < 90:
+    if seconds < 120:
         return f"{seconds:.0f} s"
     if seconds < 5400:
         return f"{seconds / 60:.0f} min"

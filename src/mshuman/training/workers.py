@@ -85,6 +85,19 @@ def _wait(remote, spin_s: float) -> None:
     remote.poll(None)
 
 
+def trim_heap() -> None:
+    """Hand back to the system the memory that building envs left behind: Python's cycle collector, then glibc's
+    ``malloc_trim`` where there is one (elsewhere the memory is freed, only not returned)."""
+    import ctypes
+    import gc
+
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
 def _worker(remote, parent_remote, env_fns: CloudpickleWrapper, spin_s: float = SPIN_S) -> None:
     """The loop of one worker process: its envs, then commands until ``close``."""
     import signal
@@ -97,6 +110,7 @@ def _worker(remote, parent_remote, env_fns: CloudpickleWrapper, spin_s: float = 
     envs = []
     try:
         envs = [fn() for fn in env_fns.var]
+        trim_heap()  # once, after all of them
         while True:
             _wait(remote, spin_s)
             cmd, data = remote.recv()
@@ -341,4 +355,4 @@ def _signal_name(number: int) -> str:
         return "unknown"
 
 
-__all__ = ["WorkerFailed", "WorkerVecEnv", "interrupts_ignored", "split_envs"]
+__all__ = ["WorkerFailed", "WorkerVecEnv", "interrupts_ignored", "split_envs", "trim_heap"]
