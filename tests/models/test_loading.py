@@ -56,3 +56,23 @@ def test_floor_is_added_once(ms_human):
 
     planes = [g for g in range(loaded.model.ngeom) if loaded.model.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE]
     assert len(planes) == 1 and loaded.model.ngeom == ms_human.model.ngeom + 1
+
+
+def test_a_second_load_of_the_same_file_needs_one_compile_and_gives_the_same_model(monkeypatch):
+    import mujoco
+    import numpy as np
+
+    from mshuman.models import loading
+
+    first = loading.load_model("myofullbody", floor=True)
+    calls = []
+    compile_spec = loading.compile_spec
+    monkeypatch.setattr(loading, "compile_spec", lambda spec, path="model": calls.append(path) or compile_spec(spec, path))
+    again = loading.load_model("myofullbody", floor=True)
+    assert len(calls) == 1  # the floored model only: the bare model's profile is known
+    assert again.profile == first.profile and again.profile is not first.profile
+    assert (again.model.nq, again.model.nu, again.model.ngeom) == (first.model.nq, first.model.nu, first.model.ngeom)
+    assert np.array_equal(again.model.geom_size, first.model.geom_size)
+    bare = loading.load_model("myofullbody")  # no floor: the bare model is the model, compiled
+    assert len(calls) == 2 and bare.profile == first.profile
+    assert isinstance(bare.model, mujoco.MjModel)

@@ -6,6 +6,7 @@ added floor) are MjSpec edits applied before compiling (see :mod:`mshuman.models
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -88,6 +89,17 @@ def profile_for(source: ModelSource, model: mujoco.MjModel) -> Profile:
     return profile
 
 
+# the profile of each model file this process has loaded (its path, size and change time): the next load of the
+# same file with a floor or variant needs no compile of the bare model to find it (a training worker builds
+# dozens of the same task)
+_PROFILES: dict[tuple, Profile] = {}
+
+
+def _file_key(source: ModelSource) -> tuple:
+    st = source.path.stat()
+    return (str(source.path.resolve()), source.name, source.origin, st.st_size, st.st_mtime_ns)
+
+
 def load_model(
     name: str | None = None,
     *,
@@ -108,8 +120,13 @@ def load_model(
     """
     source = resolve(name, model_file, model_dir)
     spec = load_spec(source.path)
-    base_model = compile_spec(spec, source.path)
-    profile = profile_for(source, base_model)
+    key = _file_key(source)
+    if (floor or variant) and key in _PROFILES:  # this file's profile is known: no compile of the bare model
+        base_model, profile = None, copy.deepcopy(_PROFILES[key])
+    else:
+        base_model = compile_spec(spec, source.path)
+        profile = profile_for(source, base_model)
+        _PROFILES[key] = copy.deepcopy(profile)
     if floor or variant:
         from mshuman.models import variants
 
