@@ -236,3 +236,45 @@ def test_a_checkpoint_missing_what_an_exact_resume_needs_is_refused(stopped_run,
         (ckpt / "state.json").write_text(json.dumps(state))
     with pytest.raises(MshumanError, match=message):
         resume(run, progress=False)
+
+
+def test_a_model_file_cut_in_half_is_one_message(tmp_path):
+    """SB3 asserts on a zip whose data member is gone: one line, not its AssertionError."""
+    import zipfile
+
+    from stable_baselines3 import SAC
+
+    from mshuman.training.algorithms import load_model_file as load_sac
+
+    whole = tmp_path / "whole.zip"
+    SAC("MlpPolicy", "Pendulum-v1", policy_kwargs={"net_arch": [8]}, device="cpu").save(whole)
+    with zipfile.ZipFile(whole) as z, zipfile.ZipFile(tmp_path / "half.zip", "w") as out:
+        for item in z.infolist():
+            if item.filename != "data":
+                out.writestr(item, z.read(item))
+    with pytest.raises(MshumanError, match=r"cannot load the policy .*half.zip: AssertionError"):
+        load_sac(tmp_path / "half.zip")
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    from training_helpers import tiny_config
+
+    from mshuman.training import train
+
+    run = tmp_path_factory.mktemp("finished") / "run"
+    train(tiny_config("walk", "tsht"), run, progress=False)
+    return run
+
+
+def test_a_finished_stage_without_its_model_is_named_not_replaced_by_another_stage(finished_run, tmp_path):
+    from mshuman.training.rundir import RunDirectory
+
+    run = _copy(finished_run, tmp_path)
+    (run / "train" / "model.zip").unlink()
+    with pytest.raises(MshumanError, match=r"train/model.zip is missing, though the train stage finished"):
+        RunDirectory.open(run).policy_file()
+    assert RunDirectory.open(run).policy_file("collect")[0] == "collect"  # asked for: given
+    (run / "train" / "best" / "best.json").unlink()
+    with pytest.raises(MshumanError, match=r"train/best/best.json is missing from the finished train stage"):
+        RunDirectory.open(run).policy_file(best=True)

@@ -209,7 +209,7 @@ class Algorithm:
             raise MshumanError(f"{path}: no such model file; give a run directory of `mshuman train`")
         try:
             return self.model_class.load(str(path), **kwargs)
-        except (zipfile.BadZipFile, OSError, EOFError, KeyError, ValueError, RuntimeError,
+        except (zipfile.BadZipFile, OSError, EOFError, KeyError, ValueError, RuntimeError, AssertionError,
                 pickle.UnpicklingError) as exc:
             raise MshumanError(f"cannot load the policy {path}: {type(exc).__name__}: {exc}; the file is damaged or "
                                f"not an SB3 {self.name.upper()} model — restore it from a copy, use the stage's best/ "

@@ -278,14 +278,28 @@ class RunDirectory:
         names = [s.name for s in METHODS[config.method].stages]
         if stage is not None and stage not in names:
             raise MshumanError(f"method {config.method} has stages {', '.join(names)}, not {stage!r}")
+        try:
+            progress = self.read_progress()
+        except MshumanError:
+            progress = None  # the files below still say what there is
+        # a packed policy (mshuman pack) holds the stages it was packed with only: the others are left out on purpose
+        packed = (self.path / "packed.json").is_file()
+        done = set(progress.done) if progress is not None and not packed else set()
         for name in ([stage] if stage else list(reversed(names))):
             if best:
                 if (self.best_dir(name) / "best.json").is_file():
                     return name, self.best_dir(name) / "model.zip"
+                if self.best_dir(name).is_dir() and f"stage:{name}" in done:
+                    raise MshumanError(f"{self.best_dir(name) / 'best.json'} is missing from the finished {name} "
+                                       "stage's best policy; restore it from a copy of the run, or give --stage to "
+                                       "load another stage's")
                 continue
             final = self.stage_dir(name) / "model.zip"
             if final.is_file():
                 return name, final
+            if f"stage:{name}" in done:  # never another stage's policy in its place without a word
+                raise MshumanError(f"{final} is missing, though the {name} stage finished; restore it from a copy "
+                                   "of the run, or give --best (its best policy) or --stage to load another")
             ckpt = self.latest_checkpoint(name)
             if ckpt is not None:
                 return name, ckpt / "model.zip"
