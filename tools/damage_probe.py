@@ -38,11 +38,16 @@ TINY = {  # as tests/training/training_helpers.py, with checkpoints and evaluati
 DAMAGES = ("missing", "empty", "half", "garbage", "wrong-type")
 # files a command does without (a damage there that it ignores is not a silent use), as fnmatch patterns
 NOT_NEEDED = {
-    "eval": ("eval.*", "metrics.json", "train.log", "activations.npz", "*/best/*", "collect/*", "latent/*"),
-    "eval --best": ("eval.*", "metrics.json", "train.log", "activations.npz", "latent/*", "*/model.zip",
-                    "*/vecnormalize.pkl"),
-    "resume": ("eval.csv", "train.log", "collect/best/*"),  # best/ is rewritten by the next better evaluation
+    "eval": ("eval.*", "metrics.json", "progress.json", "train.log", "activations.npz", "*/best/*", "collect/*",
+             "latent/*"),
+    # --best loads the last stage's best/ (train here): the collect stage's files and best.json's numbers unread
+    "eval --best": ("eval.*", "metrics.json", "progress.json", "train.log", "activations.npz", "latent/*",
+                    "*/model.zip", "*/vecnormalize.pkl", "collect/*"),
+    # a resume takes its evaluations from the checkpoint and writes eval.json, metrics.json and best/ anew; a
+    # missing pointer falls back to the newest intact checkpoint and says so
+    "resume": ("eval.*", "metrics.json", "train.log", "collect/best/*"),
 }
+SAID = ("using the newest intact checkpoint",)  # exit 0 with this line: said, not silent
 
 
 def mshuman(*args: str) -> list[str]:
@@ -147,7 +152,7 @@ def main() -> int:
         r = run([a.replace("{run}", str(work)) for a in argv])
         needed = not any(fnmatch.fnmatch(str(rel), pattern) for pattern in NOT_NEEDED[name])
         verdict = ("traceback" if r["traceback"] else "refused" if r["rc"] != 0 else
-                   "ran" if not needed else "silent use?")
+                   "ran" if not needed else "said" if any(s in r["last_line"] for s in SAID) else "silent use?")
         rows.append({"command": name, "file": str(rel), "damage": kind, "needed": needed, **r, "verdict": verdict})
         left = (len(todo) - len(rows)) * (time.perf_counter() - t0) / len(rows)
         print(f"{name:12s} {str(rel):58s} {kind:10s} rc={r['rc']!s:4s} {verdict:11s} {r['last_line'][:90]} "

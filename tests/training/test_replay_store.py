@@ -83,3 +83,10 @@ def test_a_killed_attempt_after_the_checkpoint_is_ignored_and_replaced(tmp_path)
     (tmp_path / f"chunk_{seq:06d}.npz").write_bytes(b"broken")
     with pytest.raises(MshumanError, match="cannot read the replay-buffer file"):
         store.load_into(_buffer(), seq)
+
+
+@pytest.mark.parametrize("index", [{"files": "x"}, {"files": [{"seq": "0"}]}, {}])
+def test_a_damaged_replay_index_is_refused_by_name(tmp_path, index):
+    (tmp_path / INDEX_FILE).write_text(json.dumps(index))
+    with pytest.raises(MshumanError, match=r"replay.json: its 'files' must list the chunks"):
+        ReplayStore(tmp_path).load_into(None, 0)

@@ -38,7 +38,15 @@ class ReplayStore:
         path = self.dir / INDEX_FILE
         if not path.is_file():
             return {"files": []}
-        return read_json(path, dict, hint="resume from an earlier copy of the run or retrain the stage")
+        hint = "resume from an earlier copy of the run or retrain the stage"
+        index = read_json(path, dict, hint=hint)
+        files = index.get("files")
+        kinds = {"seq": int, "rows": int, "total_rows": int, "snapshot": bool, "pos": int, "full": bool}
+        if not isinstance(files, list) or not all(
+                isinstance(f, dict) and all(type(f.get(k)) is t for k, t in kinds.items()) for f in files):
+            raise MshumanError(f"{path}: its 'files' must list the chunks, each with {', '.join(kinds)} "
+                               f"(whole numbers and true/false); the file is damaged — {hint}")
+        return index
 
     def _write_index(self, index: dict) -> None:
         write_json_atomic(self.dir / INDEX_FILE, index)
