@@ -42,7 +42,7 @@ NOT_NEEDED = {
              "latent/*"),
     # --best loads the last stage's best/ (train here): the collect stage's files and best.json's numbers unread
     "eval --best": ("eval.*", "metrics.json", "progress.json", "train.log", "activations.npz", "latent/*",
-                    "*/model.zip", "*/vecnormalize.pkl", "collect/*"),
+                    "*/model.zip", "*/vecnormalize.pkl", "collect/*", "train/best/best.json"),
     # a resume takes its evaluations from the checkpoint and writes eval.json, metrics.json and best/ anew; a
     # missing pointer falls back to the newest intact checkpoint and says so
     "resume": ("eval.*", "metrics.json", "train.log", "collect/best/*"),
