@@ -5,8 +5,9 @@ then continued with the command the message gives, to the end.
 
 A Ctrl-C in a terminal sends SIGINT to the whole foreground process group (the worker processes too), so the
 probe starts each command in its own process group and signals the group. Each command is first run once
-uninterrupted to learn its wall time T; the interrupts land at T * (k + 0.5) / moments, k = 0 .. moments - 1,
-each into a fresh directory. Per interrupt it checks: exit status 130, no traceback, the message's last line,
+uninterrupted to learn its wall time T; the interrupts land at T * (k + 0.5) / (moments + 1), k = 0 .. moments - 1
+(the last at 3/4 of T for 5 moments: a run that goes faster than the first still has work left), each into a
+fresh directory. Per interrupt it checks: exit status 130, no traceback, the message's last line,
 and that running the continuation finishes (exit 0). Prints one line per interrupt and a JSON summary.
 """
 
@@ -98,7 +99,7 @@ def main() -> int:
             d = args.out / f"{name}-{k}"
             shutil.rmtree(d, ignore_errors=True)
             first, again = commands(name, d, args.model)
-            at = total * (k + 0.5) / args.moments
+            at = total * (k + 0.5) / (args.moments + 1)
             r = run(first, interrupt_after=at)
             lines = [line for line in r["stderr"].splitlines() if line.strip()] or \
                 [line for line in r["stdout"].splitlines() if line.strip()]  # train's own stop prints to stdout
