@@ -205,3 +205,46 @@ def test_a_worker_starts_with_ctrl_c_ignored_so_an_early_one_prints_nothing():
     outside = subprocess.run([sys.executable, "-c", probe]).returncode
     assert (inside, outside) == (11, 10)
     assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_a_pool_process_that_never_closed_its_workers_still_exits(tmp_path):
+    """The workers ignore SIGTERM, which multiprocessing's exit sends its daemonic children before it joins
+    them: a WorkerVecEnv left open in a ProcessPoolExecutor's worker (as compare runs its runs) held the pool's
+    shutdown for ever. Now the pool shuts down."""
+    import subprocess
+    import sys
+
+    code = ("from concurrent.futures import ProcessPoolExecutor\n"
+            "from functools import partial\n"
+            "from multiprocessing import get_context\n"
+            "KEPT = []\n"
+            "def job():\n"
+            "    import gymnasium as gym\n"
+            "    from mshuman.training.workers import WorkerVecEnv\n"
+            "    vec = WorkerVecEnv([partial(gym.make, 'CartPole-v1')] * 2, 2)\n"
+            "    vec.reset()\n"
+            "    KEPT.append(vec)\n"  # never closed, still referenced when the pool's worker exits
+            "    return 1\n"
+            "if __name__ == '__main__':\n"
+            "    with ProcessPoolExecutor(1, mp_context=get_context('spawn')) as pool:\n"
+            "        print(pool.submit(job).result())\n"
+            "    print('shut down')\n")
+    script = tmp_path / "pool.py"  # a file: spawn's children import its functions from it
+    script.write_text(code)
+    try:
+        out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=60)
+    except subprocess.TimeoutExpired:
+        pytest.fail("the pool's shutdown waited for ever on the workers left open")
+    assert out.stdout.split() == ["1", "shut", "down"], out.stderr[-2000:]
+
+
+def test_a_two_stage_run_leaves_no_worker_process_behind(tmp_path):
+    import multiprocessing as mp
+
+    from training_helpers import tiny_config
+
+    from mshuman.training import train
+
+    before = {p.pid for p in mp.active_children()}
+    train(tiny_config("walk", "tsht", vec_env="workers", n_envs=2, n_workers=2), tmp_path / "run", progress=False)
+    assert {p.pid for p in mp.active_children()} - before == set()

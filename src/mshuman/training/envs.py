@@ -178,6 +178,9 @@ class RunEnvs:
         from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
         cfg = self.config
+        if self._vec is not None and cfg.vec_env in ("subproc", "workers"):
+            self._vec.close()  # the previous stage's worker processes (they would stay, waiting, to the end)
+            self._vec = None
         monitor_dir.mkdir(parents=True, exist_ok=True)
         files = [str(monitor_dir / f"env{i}.session{session}") for i in range(cfg.n_envs)]
         if cfg.vec_env == "warp":

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing as mp
+import multiprocessing.util as mp_util
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -96,6 +97,14 @@ def trim_heap() -> None:
         ctypes.CDLL("libc.so.6").malloc_trim(0)
     except (OSError, AttributeError):
         pass
+
+
+def _end_workers(processes: list) -> None:
+    """Kill the worker processes still alive (a WorkerVecEnv never closed, at its process's exit)."""
+    for process in processes:
+        if process.is_alive():
+            process.kill()
+            process.join(5.0)
 
 
 def _worker(remote, parent_remote, env_fns: CloudpickleWrapper, spin_s: float = SPIN_S) -> None:
@@ -181,6 +190,10 @@ class WorkerVecEnv(VecEnv):
         self.while_stepping: Callable[[], None] | None = None  # run in step_wait before the results are read
         self.failed: set[int] = set()  # workers that cannot answer (close ends them)
         self._asked: set[int] = set()  # workers sent a command whose answer has not been read
+        # the workers ignore SIGTERM (the main process stops at a checkpoint first), so multiprocessing's own exit,
+        # which terminates daemonic children and then joins them, would wait for ever on one left open: this
+        # ends them first (exitpriority runs before that), and on a close that never came
+        mp_util.Finalize(self, _end_workers, args=(list(self.processes),), exitpriority=10)
         self._send(0, ("get_spaces", None))
         observation_space, action_space = self._recv(0)
         super().__init__(n_envs, observation_space, action_space)
