@@ -30,19 +30,11 @@ def test_the_termination_has_one_default():
         assert preset(name).env_kwargs["termination"]["max_tracking_rms"] == MAX_TRACKING_RMS
 
 
-# settings added since the snapshot, with the value that does what the snapshot's runs did (an older run's
-# config.json, which lacks them, loads with it)
-ADDED: dict[tuple[str, str], object] = {}
-
-
 @pytest.mark.parametrize("name", ["paper", "quick", "cpu-table"])
 def test_the_presets_are_unchanged(name):
     for task in TASKS:
         for method in METHODS:
-            d = preset(name, task, method).to_dict()
-            for (group, key), value in ADDED.items():
-                assert d[group].pop(key) == value, (name, task, method, group, key)
-            assert d == SNAPSHOT[f"{name}/{task}/{method}"], (name, task, method)
+            assert preset(name, task, method).to_dict() == SNAPSHOT[f"{name}/{task}/{method}"], (name, task, method)
     old = {k: v for k, v in SNAPSHOT[f"{name}/walk/tsht"].items()}
     old["handover"] = {k: v for k, v in old["handover"].items() if k != "critic"}  # a config.json of before
     assert TrainConfig.from_dict(old).handover.critic == "new"  # critic: loads as it behaved, a new critic
@@ -54,6 +46,4 @@ def test_legacy_is_the_setup_of_earlier_versions():
     legacy = preset("legacy").to_dict()
     assert legacy.pop("preset") == "legacy" and old.pop("preset") == "paper"
     assert legacy.pop("env_kwargs") == {"termination": {"max_tracking_rms": 0.5}} and old.pop("env_kwargs") == {}
-    for (group, key), value in ADDED.items():
-        assert legacy[group].pop(key) == value
     assert legacy == old

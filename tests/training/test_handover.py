@@ -13,6 +13,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "actions"))
 from standin_task import StandInTask  # noqa: E402
+from training_helpers import box_env  # noqa: E402
 
 from mshuman.actions import LatentActions, MuscleActions, SarActions  # noqa: E402
 from mshuman.actions.base import action_from_excitation, excitation_from_action  # noqa: E402
@@ -147,15 +148,7 @@ def test_the_cloned_actor_reproduces_the_relabelled_actions():
     from stable_baselines3 import SAC
     from stable_baselines3.common.env_checker import check_env  # noqa: F401  (SB3 present)
 
-    class Obs(gym.Env):
-        observation_space = gym.spaces.Box(-1, 1, (4,), np.float32)
-        action_space = gym.spaces.Box(-1, 1, (2,), np.float32)
-
-        def reset(self, *, seed=None, options=None):
-            return np.zeros(4, np.float32), {}
-
-        def step(self, action):
-            return np.zeros(4, np.float32), 0.0, False, False, {}
+    Obs = box_env(4)
 
     torch.manual_seed(0)
     model = SAC("MlpPolicy", Obs(), policy_kwargs={"net_arch": [32, 32]}, seed=0, device="cpu")
@@ -177,15 +170,7 @@ def test_the_critic_warm_up_fits_the_soft_td_targets_and_leaves_the_actor():
     import torch
     from stable_baselines3 import SAC
 
-    class OneStep(gym.Env):
-        observation_space = gym.spaces.Box(-1, 1, (3,), np.float32)
-        action_space = gym.spaces.Box(-1, 1, (2,), np.float32)
-
-        def reset(self, *, seed=None, options=None):
-            return np.zeros(3, np.float32), {}
-
-        def step(self, action):
-            return np.zeros(3, np.float32), 0.0, True, False, {}
+    OneStep = box_env(3, done=True)
 
     torch.manual_seed(0)
     model = SAC("MlpPolicy", OneStep(), policy_kwargs={"net_arch": [64, 64]}, seed=0, device="cpu",
@@ -248,15 +233,7 @@ def test_updates_leave_the_actor_as_it_is_until_the_delay_has_passed():
 
     from mshuman.training.algorithms import TimedSAC
 
-    class Obs(gym.Env):
-        observation_space = gym.spaces.Box(-1, 1, (3,), np.float32)
-        action_space = gym.spaces.Box(-1, 1, (2,), np.float32)
-
-        def reset(self, *, seed=None, options=None):
-            return np.zeros(3, np.float32), {}
-
-        def step(self, action):
-            return np.full(3, 0.5, np.float32), float(action[0]), False, False, {}
+    Obs = box_env(3, next_obs=0.5, reward_action=True)
 
     torch.manual_seed(0)
     model = TimedSAC("MlpPolicy", Obs(), policy_kwargs={"net_arch": [16]}, seed=0, device="cpu", learning_starts=10,

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import inspect
 
-import gymnasium as gym
 import numpy as np
 import pytest
 from stable_baselines3 import SAC
@@ -22,6 +21,7 @@ from stable_baselines3.common.policies import ContinuousCritic
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 from stable_baselines3.sac.policies import SACPolicy
+from training_helpers import box_env
 
 
 def _params(fn) -> list[str]:
@@ -48,15 +48,7 @@ def test_the_overridden_methods_keep_their_signatures(owner, name, params):
     assert _params(fn) == params, f"SB3 changed {getattr(owner, '__name__', owner)}.{name}: {_params(fn)}"
 
 
-class _Box(gym.Env):
-    observation_space = gym.spaces.Box(-1, 1, (3,), np.float32)
-    action_space = gym.spaces.Box(-1, 1, (2,), np.float32)
-
-    def reset(self, *, seed=None, options=None):
-        return np.zeros(3, np.float32), {}
-
-    def step(self, action):
-        return np.full(3, 0.1, np.float32), float(action[0]), False, False, {}
+_Box = box_env(3, next_obs=0.1, reward_action=True)
 
 
 def test_the_private_fields_read_are_there_and_counted_as_this_project_reads_them():

@@ -28,3 +28,25 @@ def tiny_config(task: str, method: str, **extra):
     from mshuman.training import apply_overrides, preset
 
     return apply_overrides(preset("quick", task, method), {**TINY, **best_model(), **extra})
+
+
+def box_env(obs_dim: int, act_dim: int = 2, next_obs: float = 0.0, reward_action: bool = False,
+            done: bool = False) -> type:
+    """A gymnasium env class with Box spaces in [-1, 1] for SAC unit tests: reset gives zeros, every step gives
+    ``next_obs`` in each entry, the reward ``action[0]`` (``reward_action``) or 0, and ends the episode when
+    ``done``."""
+    import gymnasium as gym
+    import numpy as np
+
+    class BoxEnv(gym.Env):
+        observation_space = gym.spaces.Box(-1, 1, (obs_dim,), np.float32)
+        action_space = gym.spaces.Box(-1, 1, (act_dim,), np.float32)
+
+        def reset(self, *, seed=None, options=None):
+            return np.zeros(obs_dim, np.float32), {}
+
+        def step(self, action):
+            reward = float(action[0]) if reward_action else 0.0
+            return np.full(obs_dim, next_obs, np.float32), reward, done, False, {}
+
+    return BoxEnv

@@ -165,10 +165,10 @@ def carry_critic(model, source) -> dict:
     """Copy the critics, target critics and learnt log entropy coefficient of the SAC model saved at ``source``
     (the first stage's final model) into ``model`` (the second stage's, freshly built); both must have critics
     over the same excitations and observations, else one :class:`MshumanError`. Returns what was copied."""
-    import torch
     from stable_baselines3.common.save_util import load_from_zip_file
 
     from mshuman.training.policies import ExcitationCritic
+    from mshuman.training.sac import copy_log_ent_coef
 
     if not isinstance(model.critic, ExcitationCritic):
         raise MshumanError("handover.critic = carry needs critics over excitations in the second stage "
@@ -184,11 +184,9 @@ def carry_critic(model, source) -> dict:
                            "stage with handover.critic = new, or train the first stage again with carry")
     model.policy.load_state_dict(theirs, strict=False)
     out = {"critic_from": str(source)}
-    log_ent = (variables or {}).get("log_ent_coef")
-    if getattr(model, "log_ent_coef", None) is not None and log_ent is not None:
-        with torch.no_grad():
-            model.log_ent_coef.copy_(log_ent.to(model.log_ent_coef.device))
-        out["ent_coef"] = float(torch.exp(model.log_ent_coef.detach()))
+    ent_coef = copy_log_ent_coef(model, variables)
+    if ent_coef is not None:
+        out["ent_coef"] = ent_coef
     return out
 
 
@@ -226,5 +224,5 @@ def hand_over(model, vec, representation, recording: dict, handover, seed: int) 
     return out
 
 
-__all__ = ["HANDOVER_CRITICS", "HANDOVER_MODES", "carry_critic", "clone_actor", "fill_replay_buffer", "hand_over", "recorded_transitions", "relabel",
-           "warm_up_critic"]
+__all__ = ["HANDOVER_CRITICS", "HANDOVER_MODES", "carry_critic", "clone_actor", "fill_replay_buffer", "hand_over",
+           "recorded_transitions", "relabel", "warm_up_critic"]

@@ -35,8 +35,6 @@ one of the saved policy keywords, so ``SAC.load`` builds the precision it was tr
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import gymnasium as gym
 import numpy as np
 import torch
@@ -142,9 +140,8 @@ def attach_excitation_map(model, representation) -> None:
         raise MshumanError(f"the critics judge {n_in} excitations of {model.action_space.shape[0]} actions; the "
                            f"action representation maps {representation.dim} actions to {representation.n_muscles} "
                            "muscles: load the stage with its own representation/")
-    decode: Callable = representation.decode
     for critic in critics:
-        critic.__dict__["decode"] = decode
+        critic.__dict__["decode"] = representation.decode
 
 
 class MlpPolicy(SACPolicy):
@@ -170,5 +167,5 @@ class MlpPolicy(SACPolicy):
                 "critic_excitations": self.critic_excitations}
 
 
-__all__ = ["MATMUL_DTYPES", "BFloat16Linear", "ExcitationCritic", "MlpPolicy", "attach_excitation_map", "check_matmul_dtype", "hidden_layers", "matmul_dtype_warning",
-           "native_bfloat16", "set_matmul_dtype"]
+__all__ = ["MATMUL_DTYPES", "BFloat16Linear", "ExcitationCritic", "MlpPolicy", "attach_excitation_map",
+           "check_matmul_dtype", "hidden_layers", "matmul_dtype_warning", "native_bfloat16", "set_matmul_dtype"]

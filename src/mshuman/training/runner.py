@@ -288,7 +288,8 @@ class _StageSession:
         self.trainer, self.stage, self.offset = trainer, stage, offset
         self.model, self.vec, self.eval_env = model, vec, eval_env
         self.episodes_before = episodes_before
-        self.replay = {"seq": replay_seq}  # the replay file the last checkpoint holds (and the step it was made at)
+        self.replay_seq = replay_seq  # the replay file the last checkpoint holds
+        self.checkpoint_step: int | None = None  # the step of this session's last checkpoint
         self.normalize = vec.normalize_obs if trainer.config.normalize_obs else (lambda o: o)
         self.eval_seed = evaluation_seed(trainer.config)
         self.stage_timers = {"evaluation": 0.0, "checkpoints": 0.0}
@@ -347,18 +348,18 @@ class _StageSession:
 
     def save_checkpoint(self) -> None:
         """A checkpoint of the stage at its current step (once per step), written so that a kill loses nothing."""
-        tr, model, run, replay = self.trainer, self.model, self.trainer.run_dir, self.replay
-        if replay.get("step") == int(model.num_timesteps):
+        tr, model, run = self.trainer, self.model, self.trainer.run_dir
+        if self.checkpoint_step == int(model.num_timesteps):
             return  # this step's checkpoint is written (the time limit right after a periodic checkpoint)
-        replay["step"] = int(model.num_timesteps)
+        self.checkpoint_step = int(model.num_timesteps)
         t = time.perf_counter()
         state = {"step": int(model.num_timesteps), "evals": tr.evals, "wall_time_s": tr.elapsed(),
                  "timers": self.timers(), "episodes_before": self.episodes_before, "session": tr.session}
         with _finish_write(tr.say, self.stopping):
-            _, replay["seq"] = run.save_checkpoint(self.stage.name, int(model.num_timesteps), model, state,
-                                                   save_extra=lambda d: (save_normalizer(self.vec, d),
-                                                                         save_sampling_state(model, self.vec, d)),
-                                                   replay_upto=replay["seq"], replay=tr.algo.off_policy)
+            _, self.replay_seq = run.save_checkpoint(self.stage.name, int(model.num_timesteps), model, state,
+                                                     save_extra=lambda d: (save_normalizer(self.vec, d),
+                                                                           save_sampling_state(model, self.vec, d)),
+                                                     replay_upto=self.replay_seq, replay=tr.algo.off_policy)
         self.stage_timers["checkpoints"] += time.perf_counter() - t
         run.log(f"checkpoint {self.stage.name} @ {model.num_timesteps} ({time.perf_counter() - t:.1f} s)")
 

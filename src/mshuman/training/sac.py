@@ -69,7 +69,6 @@ def warm_start(model, source: Path, actor_only: bool = False) -> None:
     keeps outside them, is copied here. ``actor_only`` (a policy packed with ``--actor-only``, whose critics and
     moments are zeros): only the actor's weights, the critics and optimizers stay freshly initialised (zero
     weights would never learn). A file whose networks differ in shape is one :class:`MshumanError`."""
-    import torch
     from stable_baselines3.common.save_util import load_from_zip_file
 
     try:
@@ -81,11 +80,22 @@ def warm_start(model, source: Path, actor_only: bool = False) -> None:
         raise MshumanError(f"init_from {source}: its networks do not fit this run's ({type(exc).__name__}: "
                            f"{str(exc).splitlines()[0]}); give a policy trained with the same task, representation "
                            "and net_arch") from exc
+    copy_log_ent_coef(model, variables)
+
+
+def copy_log_ent_coef(model, variables: dict | None) -> float | None:
+    """The learnt log α of a saved model (its ``variables``, which ``load_from_zip_file`` returns: SB3 keeps it
+    outside the state dicts) into ``model``; returns the entropy coefficient it gives, None when either has
+    none (a fixed coefficient)."""
+    import torch
+
     own = getattr(model, "log_ent_coef", None)
     theirs = (variables or {}).get("log_ent_coef")
-    if own is not None and theirs is not None:
-        with torch.no_grad():
-            own.copy_(theirs.to(own.device))
+    if own is None or theirs is None:
+        return None
+    with torch.no_grad():
+        own.copy_(theirs.to(own.device))
+    return float(torch.exp(own.detach()))
 
 
 def save_normalizer(vec, directory: Path) -> None:
