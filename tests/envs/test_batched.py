@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 import torch
 
-from mshuman.envs.batched import BatchedReference, BatchedState, WalkTerms, _sub_quat, check_warp_version, import_warp
+from mshuman.envs.batched import BatchedReference, BatchedState, WalkTerms, check_warp_version, import_warp
+from mshuman.envs.task_core import task_arithmetic
 from mshuman.envs.rewards import walk_reward
 from mshuman.errors import MshumanError
 
@@ -38,7 +39,7 @@ def test_batched_reference_matches_model_reference(walk_env):
     np.testing.assert_allclose(batched.phase(torch.as_tensor(t)).numpy(), ref.phase(t), atol=1e-12)
 
 
-def test_sub_quat_matches_mujoco():
+def test_batched_quaternion_error_is_mujocos_subquat():
     rng = np.random.default_rng(1)
     qa, qb = rng.normal(size=(50, 4)), rng.normal(size=(50, 4))
     qa /= np.linalg.norm(qa, axis=1, keepdims=True)
@@ -47,8 +48,9 @@ def test_sub_quat_matches_mujoco():
     expected = np.zeros((50, 3))
     for i in range(50):
         mujoco.mju_subQuat(expected[i], qa[i], qb[i])
-    got = _sub_quat(torch.as_tensor(qa), torch.as_tensor(qb)).numpy()
-    np.testing.assert_allclose(got, expected, atol=1e-10)
+    got = task_arithmetic(torch).quat_error_sq(torch.as_tensor(qa), torch.as_tensor(qb)).numpy()
+    np.testing.assert_allclose(got, (expected * expected).sum(1), rtol=1e-10, atol=1e-20)
+    assert got[0] == 0.0
 
 
 def _collect(env, steps: int, seed: int):

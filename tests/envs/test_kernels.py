@@ -1,5 +1,7 @@
-"""The compiled per-step kernels (mshuman/envs/kernels.py) against the array formulas they replace on the CPU:
-task_core's error sums, the observation's linear map (ObservationMap), NumPy's clip and finiteness tests."""
+"""The compiled per-step kernels (mshuman/envs/kernels.py, task_core.task_arithmetic compiled) against the
+formulas they document, written out in NumPy here: the error sums, the observation's linear map
+(ObservationMap), the clip and finiteness tests; and the one source's three forms (uncompiled NumPy, Numba,
+torch) against each other."""
 
 import math
 
@@ -7,8 +9,14 @@ import mujoco
 import numpy as np
 import pytest
 
-from mshuman.envs.kernels import after_physics, clip_excitation, quat_error_sq, state_is_sane, tracking_sums
-from mshuman.envs.task_core import error_sums, index_array
+from mshuman.envs.kernels import clip_excitation, joint_max, quat_error_sq, tracking_sums, unstable
+from mshuman.envs.task_core import index_array, task_arithmetic
+
+
+def _error_sums(dq, dv, L):
+    """(position², velocity², concerned²) of ``dq = q - q_ref`` and ``dv``, in NumPy (no free root)."""
+    eq, ev, ec = dq[L.tracked_q], dv[L.tracked_v], dq[L.concerned_q]
+    return eq @ eq, ev @ ev, ec @ ec
 
 
 def _observation_formula(d, phase, tq, tv, m, size):
@@ -73,11 +81,10 @@ def test_tracking_sums_are_task_cores_error_sums(fixture, request):
     q, v = u.data.qpos.copy(), u.data.qvel.copy()
     qref = q + rng.normal(0, 0.1, q.size)
     vref = v + rng.normal(0, 1.0, v.size)
-    pos, vel, con, jmax, root = tracking_sums(q, v, qref, vref, L.tracked_q, L.tracked_v, L.concerned_q,
-                                              js.root_horizontal, -1)
-    p2, v2, c2, eq = error_sums(q - qref, v - vref, L)
-    assert (pos, vel, con) == pytest.approx((p2, v2, c2), rel=1e-12)
-    assert jmax == np.abs(eq).max()
+    pos, vel, con, root = tracking_sums(q, v, qref, vref, L.tracked_q, L.tracked_v, L.concerned_q,
+                                        js.root_horizontal, -1)
+    assert (pos, vel, con) == pytest.approx(_error_sums(q - qref, v - vref, L), rel=1e-12)
+    assert joint_max(q, qref, L.tracked_q) == np.abs(q - qref)[L.tracked_q].max()
     assert root == pytest.approx(math.hypot(*(q - qref)[js.root_horizontal]), rel=1e-12)
     assert (L.root_quat >= 0) == (fixture == "walk_myo")  # MyoFullBody's free root; MS-Human-700's six joints
     if L.root_quat >= 0:  # a free root's orientation error joins the concerned sum: |mju_subQuat|²
@@ -86,11 +93,11 @@ def test_tracking_sums_are_task_cores_error_sums(fixture, request):
         rot = np.zeros(3)
         mujoco.mju_subQuat(rot, q[a:a + 4], qref[a:a + 4])
         with_root = tracking_sums(q, v, qref, vref, L.tracked_q, L.tracked_v, L.concerned_q, js.root_horizontal, a)
-        assert with_root[2] == pytest.approx(error_sums(q - qref, v - vref, L)[2] + rot @ rot, rel=1e-12)
+        assert with_root[2] == pytest.approx(_error_sums(q - qref, v - vref, L)[2] + rot @ rot, rel=1e-12)
         assert rot @ rot > 1e-4
     q[L.tracked_q[0]] = np.nan
-    assert math.isnan(tracking_sums(q, v, qref, vref, L.tracked_q, L.tracked_v, L.concerned_q,
-                                    js.root_horizontal, -1)[3])
+    assert math.isnan(joint_max(q, qref, L.tracked_q))
+    assert joint_max(q, qref, L.tracked_q[:0]) == 0.0
 
 
 def test_quaternion_error_is_mujocos_subquat():
@@ -104,40 +111,7 @@ def test_quaternion_error_is_mujocos_subquat():
     rot = np.zeros(3)
     for a, b in pairs:
         mujoco.mju_subQuat(rot, a, b)
-        assert quat_error_sq(np.r_[7.0, a], np.r_[-7.0, b], 1) == pytest.approx(rot @ rot, rel=1e-12, abs=1e-24)
-
-
-@pytest.mark.parametrize("fixture", ["walk_ms", "walk_myo"])
-def test_after_physics_is_the_separate_kernels_in_one_call(fixture, request):
-    u, rng = _random_state(request.getfixturevalue(fixture), 4)
-    L, js, norm, d = u.tracking_layout, u.joints, u.obs_normaliser, u.data
-    qref, vref = d.qpos + rng.normal(0, 0.05, u.model.nq), d.qvel + rng.normal(0, 0.5, u.model.nv)
-    tq, tv = u.reference.qpos(0.3), u.reference.qvel(0.3)
-    counts = np.zeros(3, np.int32)
-    angle = 2 * math.pi * 0.3
-
-    def call(bad_before, max_qvel_sq):
-        return after_physics(counts, bad_before, max_qvel_sq, d.qacc, L.tracked_q, L.tracked_v, L.concerned_q,
-                             L.root_quat, qref, vref, norm.buffer, math.sin(angle), math.cos(angle), d.qpos,
-                             d.qvel, d.actuator_force, d.actuator_length, d.actuator_velocity, d.act, tq, tv,
-                             *norm.kernel_constants)
-
-    diverged, bad, *sums, clipped = call(0, 1e12)
-    assert (diverged, bad) == (False, 0)
-    expected = tracking_sums(d.qpos, d.qvel, qref, vref, L.tracked_q, L.tracked_v, L.concerned_q,
-                             js.root_horizontal, L.root_quat)
-    assert tuple(sums) == expected
-    written = norm.buffer.copy()
-    _, n = norm.fill(d, 0.3, tq, tv)
-    assert clipped == n and np.array_equal(written, norm.buffer)
-    counts[1] = 2  # a bad-state warning since the last step: diverged, no sums, the observation repaired
-    diverged, bad, *sums, _ = call(0, 1e12)
-    assert (diverged, bad, sums) == (True, 2, [0.0] * 5)
-    assert call(2, 1e12)[0] is False  # the same total as before the step: no new warning
-    assert call(2, 0.99 * float(d.qvel @ d.qvel))[0] is True  # |q̇|² above the bound
-    d.qvel[0] = np.nan
-    diverged, *_ = call(2, 1e12)
-    assert diverged and np.isfinite(norm.buffer).all()  # NaN repaired
+        assert quat_error_sq(a, b) == pytest.approx(rot @ rot, rel=1e-12, abs=1e-24)
 
 
 def test_clip_excitation():
@@ -152,12 +126,12 @@ def test_clip_excitation():
     np.testing.assert_array_equal(ctrl, before)  # a NaN action writes nothing
 
 
-def test_state_is_sane():
+def test_unstable():
     v, acc = np.array([3.0, 4.0]), np.zeros(2)
-    assert state_is_sane(v, acc, 25.0) and not state_is_sane(v, acc, 24.9)
-    assert not state_is_sane(np.array([np.nan, 0.0]), acc, 1e9)
-    assert not state_is_sane(v, np.array([0.0, np.inf]), 1e9)
-    assert not state_is_sane(v, np.array([np.nan, 0.0]), 1e9)
+    assert not unstable(v, acc, 25.0) and unstable(v, acc, 24.9)
+    assert unstable(np.array([np.nan, 0.0]), acc, 1e9)
+    assert unstable(v, np.array([0.0, np.inf]), 1e9)
+    assert unstable(v, np.array([np.nan, 0.0]), 1e9)
 
 
 def test_index_array():
@@ -204,48 +178,101 @@ def test_mjdata_view_reads_mjdatas_own_fields(walk_myo):
 
 
 @pytest.mark.parametrize("fixture", ["walk_ms", "walk_myo"])
-def test_step_readout_is_after_physics_then_task_cores_summary_and_fall_test(fixture, request):
+def test_step_readout_is_the_documented_errors_fall_test_and_observation(fixture, request):
     from mshuman.envs.kernels import ERROR_KEYS, step_readout
-    from mshuman.envs.task_core import fell_test, summary_errors
 
     env = request.getfixturevalue(fixture)
     u, rng = _random_state(env, 6)
-    L, norm, d = u.tracking_layout, u.obs_normaliser, u.data
+    L, norm, d, nq = u.tracking_layout, u.obs_normaliser, u.data, u.model.nq
     row = 5
     table = u._table.copy()
-    table[row, :u.model.nq] = d.qpos + rng.normal(0, 0.05, u.model.nq)  # a reference row near the state
-    table[row, u.model.nq:-1] = d.qvel + rng.normal(0, 0.5, u.model.nv)
-    tq, tv, phase = table[row + 1, :u.model.nq], table[row + 1, u.model.nq:-1], table[row, -1]
+    table[row, :nq] = d.qpos + rng.normal(0, 0.05, nq)  # a reference row near the state
+    table[row, nq:-1] = d.qvel + rng.normal(0, 0.5, u.model.nv)
+    qref, vref, phase = table[row, :nq], table[row, nq:-1], table[row, -1]
+    tq, tv = table[row + 1, :nq], table[row + 1, nq:-1]
     counts = np.zeros(3, np.int32)
     obs = np.empty(norm.size, np.float32)
-    out = step_readout(u._mem, u._layout, u._ints, u._floats, counts, table, norm.buffer, obs, 0, row)
-    diverged, bad, fell, clipped, got_phase = (out.diverged, out.bad_warnings, out.fell, out.clipped_observations,
-                                               out.phase)
-    angle = 2 * math.pi * phase
-    expected = after_physics(counts, 0, u._max_qvel_sq, d.qacc, L.tracked_q, L.tracked_v, L.concerned_q,
-                             L.root_quat, table[row, :u.model.nq], table[row, u.model.nq:-1], np.empty(norm.size),
-                             math.sin(angle), math.cos(angle), d.qpos, d.qvel, d.actuator_force, d.actuator_length,
-                             d.actuator_velocity, d.act, tq, tv, *norm.kernel_constants)
-    assert (diverged, bad, clipped, got_phase) == (False, 0, expected[7], phase)
-    pos, vel, con, jmax, offset = expected[2:7]
-    errors = summary_errors(pos, vel, con, d.qpos[L.root_vertical], table[row, L.root_vertical], L)
-    errors.update(joint_max=jmax, root_offset=offset)
-    assert set(ERROR_KEYS) == set(errors)
-    assert out.errors._asdict() == pytest.approx(errors, rel=1e-15)
-    assert fell == bool(fell_test(errors, u.config.termination))
-    filled, _ = norm.fill(d, phase, tq, tv)
-    np.testing.assert_array_equal(obs, filled)  # float32, bit for bit the observation map's
+
+    def readout(bad_before=0):
+        return step_readout(u._mem, u._layout, u._ints, u._floats, counts, table, norm.buffer, obs, bad_before, row)
+
+    out = readout()
+    assert (out.diverged, out.bad_warnings, out.phase) == (False, 0, phase)
+    pos, vel, con = _error_sums(d.qpos - qref, d.qvel - vref, L)
+    if L.root_quat >= 0:
+        a = L.root_quat
+        con += quat_error_sq(d.qpos[a:a + 4], qref[a:a + 4])
+    n_q, n_v, n_c = L.counts
+    pelvis, ref_pelvis = L.height_offset + d.qpos[L.root_vertical], L.height_offset + qref[L.root_vertical]
+    e = d.qpos - qref
+    expected = {"position_sq": pos, "velocity_sq": vel, "concerned_sq": con, "joint_rms": math.sqrt(pos / n_q),
+                "velocity_rms": math.sqrt(vel / n_v), "concerned_rms": math.sqrt(con / n_c), "pelvis_height": pelvis,
+                "reference_pelvis_height": ref_pelvis, "joint_max": np.abs(e[L.tracked_q]).max(),
+                "root_offset": math.hypot(*e[u.joints.root_horizontal])}
+    assert set(ERROR_KEYS) == set(expected)
+    assert out.errors._asdict() == pytest.approx(expected, rel=1e-12)
+    term = u.config.termination
+    assert out.fell == (pelvis < term.fall_height_fraction * ref_pelvis or expected["joint_rms"] > term.max_tracking_rms)
+    formula = _observation_formula(d, phase, tq, tv, norm.map, norm.size)
+    assert out.clipped_observations == int(np.count_nonzero(np.abs(formula) > norm.clip))
+    np.testing.assert_array_equal(obs, np.clip(formula, -norm.clip, norm.clip).astype(np.float32))
     layout = u._layout[0]
     saved = float(layout["max_rms"])
-    layout["max_rms"] = 0.5 * errors["joint_rms"]  # the fall test reads the layout's threshold
+    layout["max_rms"] = 0.5 * expected["joint_rms"]  # the fall test reads the layout's threshold
     try:
-        assert step_readout(u._mem, u._layout, u._ints, u._floats, counts, table, norm.buffer, obs, 0, row).fell
+        assert readout().fell
     finally:
         layout["max_rms"] = saved
-    assert layout["fall_fraction"] == u.config.termination.fall_height_fraction
-    counts[0] = 1  # a bad-state warning: diverged, zero errors, fell False
-    out = step_readout(u._mem, u._layout, u._ints, u._floats, counts, table, norm.buffer, obs, 0, row)
+    assert layout["fall_fraction"] == term.fall_height_fraction
+    counts[0] = 1  # a bad-state warning since the step before: diverged, zero errors, fell False
+    out = readout()
     assert (out.diverged, out.bad_warnings, out.fell) == (True, 1, False) and set(out.errors) == {0.0}
+    assert not readout(bad_before=1).diverged  # the same total as before the step: no new warning
+    saved = float(layout["max_qvel_sq"])
+    layout["max_qvel_sq"] = 0.99 * float(d.qvel @ d.qvel)  # |q̇|² above the bound
+    try:
+        assert readout(bad_before=1).diverged
+    finally:
+        layout["max_qvel_sq"] = saved
+    d.qvel[0] = np.nan
+    out = readout(bad_before=1)
+    assert out.diverged and np.isfinite(obs).all() and obs[norm.layout["qvel"]][0] == 0.0  # NaN repaired
+
+
+def test_the_formulas_written_once_agree_uncompiled_compiled_and_in_torch(walk_myo):
+    """task_arithmetic's one source: NumPy as written, compiled by Numba, and with torch over a batch of worlds."""
+    import torch
+
+    from mshuman.envs import kernels
+
+    u, rng = _random_state(walk_myo, 7)
+    L, norm, d = u.tracking_layout, u.obs_normaliser, u.data
+    plain, compiled, batched = task_arithmetic(np), kernels, task_arithmetic(torch)
+    states = [(d.qpos + rng.normal(0, 0.02, d.qpos.size), d.qvel + rng.normal(0, 1, d.qvel.size)) for _ in range(3)]
+    qref, vref = d.qpos.copy(), d.qvel.copy()
+    args = (L.tracked_q, L.tracked_v, L.concerned_q, u.joints.root_horizontal, L.root_quat)
+    for q, v in states:
+        a = plain.tracking_sums(q, v, qref, vref, *args)
+        b = compiled.tracking_sums(q, v, qref, vref, *args)
+        assert np.allclose(a, b, rtol=1e-13, atol=0)
+    T = torch.as_tensor
+    qs, vs = T(np.stack([s[0] for s in states])), T(np.stack([s[1] for s in states]))
+    tsums = batched.tracking_sums(qs, vs, T(qref)[None], T(vref)[None], *(T(x) for x in args[:4]), L.root_quat)
+    for k, (q, v) in enumerate(states):
+        assert np.allclose([float(x[k]) for x in tsums], compiled.tracking_sums(q, v, qref, vref, *args), rtol=1e-12)
+    # the observation, three ways
+    tq, tv = u.reference.qpos(0.2), u.reference.qvel(0.2)
+    fields = (d.qpos, d.qvel, d.actuator_force, d.actuator_length, d.actuator_velocity, d.act, tq, tv)
+    buf_a, buf_b = np.zeros(norm.size), np.zeros(norm.size)
+    n_a = plain.observation(buf_a, np.full(1, 0.3), *fields, *norm.arguments, False)
+    n_b = compiled.observation(buf_b, np.full(1, 0.3), *fields, *norm.arguments, False)
+    assert n_a == n_b > 0 and np.array_equal(buf_a, buf_b)
+    out = torch.zeros(2, norm.size, dtype=torch.float64)
+    targs = tuple(T(x) if isinstance(x, np.ndarray) else x for x in norm.arguments)
+    n_t = batched.observation(out, torch.full((2, 1), 0.3, dtype=torch.float64), *(T(f)[None].expand(2, -1)
+                              for f in fields), *targs, torch.zeros(2, 1, dtype=torch.bool))
+    assert n_t.tolist() == [n_b, n_b]
+    np.testing.assert_allclose(out.numpy(), np.stack([buf_b, buf_b]), rtol=1e-12, atol=1e-15)
 
 
 def test_the_layout_names_where_each_packed_array_lies(walk_ms):

@@ -33,8 +33,8 @@ import numpy as np
 from mshuman.envs.assist import RootHarness
 from mshuman.envs.config import WalkConfig, make_config
 from mshuman.envs.observation import ObservationNormaliser
-from mshuman.envs.kernels import clip_excitation, pack_step, step_readout, tracking_sums
-from mshuman.envs.task_core import TrackingLayout, index_array, summary_errors
+from mshuman.envs.kernels import clip_excitation, joint_max, pack_step, step_readout, summary, tracking_sums
+from mshuman.envs.task_core import TrackingLayout, error_dict, index_array
 from mshuman.errors import MshumanError
 from mshuman.models.loading import LoadedModel, compile_spec, load_model
 from mshuman.models.muscle import MuscleParams
@@ -394,18 +394,13 @@ class MuscleEnv(gym.Env):
         (default: the reference at the current time)."""
         if qref is None:
             qref, vref = self._ref_now
-        layout = self.tracking_layout
-        sums = tracking_sums(self.data.qpos, self.data.qvel, qref, vref, layout.tracked_q, layout.tracked_v,
-                             layout.concerned_q, self.joints.root_horizontal, layout.root_quat)
-        return self._error_summary(*sums, qref)
-
-    def _error_summary(self, pos_sq, vel_sq, concerned_sq, joint_max, root_offset, qref) -> dict:
-        """The step's ``tracking_error`` dict from the kernels' sums (free root orientation included)."""
-        rv = self.tracking_layout.root_vertical
-        out = summary_errors(pos_sq, vel_sq, concerned_sq, self.data.qpos.item(rv), qref.item(rv),
-                             self.tracking_layout)
-        out["joint_max"] = joint_max
-        out["root_offset"] = root_offset
+        L, qpos = self.tracking_layout, self.data.qpos
+        sums = tracking_sums(qpos, self.data.qvel, qref, vref, L.tracked_q, L.tracked_v, L.concerned_q,
+                             self.joints.root_horizontal, L.root_quat)
+        rv = L.root_vertical
+        out = error_dict(sums, summary(*sums[:3], qpos.item(rv), qref.item(rv), *L.counts, L.height_offset))
+        out["joint_max"] = joint_max(qpos, qref, L.tracked_q)
+        out["root_offset"] = sums[3]
         return out
 
     def joint_errors(self) -> dict[str, float]:
@@ -571,7 +566,7 @@ class MuscleEnv(gym.Env):
     def _read_state(self):
         """After ``mj_step``, in one compiled call (:func:`mshuman.envs.kernels.step_readout`): the divergence test
         (MuJoCo's bad-state warning counters moved, or the state failed
-        :func:`~mshuman.envs.kernels.state_is_sane`: |q̇|² above the bound, a non-finite q̈), the tracking errors
+        ``unstable``: |q̇|² above the bound, a non-finite q̈), the tracking errors
         against the reference now, the fall test, and the observation with the next reference row as targets
         (repaired when diverged). Returns the :class:`~mshuman.envs.kernels.Readout` and the observation."""
         i = self._table_row(self._steps)

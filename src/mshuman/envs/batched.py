@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -46,9 +45,10 @@ import torch
 
 from mshuman.envs.base import InvalidActionError
 from mshuman.envs.rewards import walk_reward_value
-from mshuman.envs.task_core import TrackingLayout, error_sums, fell_test, index_array, summary_errors
+from mshuman.envs.task_core import error_dict, index_array, task_arithmetic
 from mshuman.envs.walk import WalkEnv
 from mshuman.errors import MshumanError
+from mshuman.motion.reference import spline_arithmetic
 
 _HINGE = int(mujoco.mjtJoint.mjJNT_HINGE)
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
@@ -89,14 +89,14 @@ class WarpOptions:
     dtype: str = "float32"  # torch dtype of observation and reward (Warp's state is float32)
 
 
+_SPLINE = spline_arithmetic(torch, lambda a, x: torch.searchsorted(a, x, right=True))  # the reference's, with torch
+
+
 # ---- batched reference --------------------------------------------------------------------------------
 class BatchedReference:
-    """q^r(t) and q̇^r(t) of a cyclic :class:`~mshuman.motion.ModelReference` for a tensor of times, on a device.
-
-    The same piecewise cubic (the reference's periodic spline coefficients, evaluated by Horner's rule), the
-    same advance of the root by one stride per cycle and the same quaternion handling (normalised; q̇ of a
-    quaternion as the local angular velocity 2 conj(q) ⊗ q̇) as ``ModelReference.qpos``/``qvel``; times are
-    float64 (s), results ``dtype``.
+    """q^r(t) and q̇^r(t) of a cyclic :class:`~mshuman.motion.ModelReference` for a tensor of times, on a device:
+    the reference's own evaluation (:func:`mshuman.motion.reference.spline_arithmetic`) with torch, in float64;
+    times are float64 (s), results ``dtype``.
     """
 
     def __init__(self, reference, device: torch.device | str, dtype: torch.dtype = torch.float32):
@@ -106,14 +106,13 @@ class BatchedReference:
         self.device, self.dtype = torch.device(device), dtype
         self.period = float(reference.period)
         self.nq, self.nv = reference.nq, reference.nv
-        self._breaks = torch.as_tensor(reference._breaks, **f64)
-        self._coef = torch.as_tensor(reference._coef, **f64)  # (4, segments, nq), highest power first
-        self._nseg = int(self._coef.shape[1])
-        self._advance = torch.as_tensor(reference.advance, **f64)
-        self._quat = [int(c) for c in reference._quat]
-        self._scalar_q = torch.as_tensor(reference._scalar_q, dtype=torch.long, device=device)
-        self._scalar_v = torch.as_tensor(reference._scalar_v, dtype=torch.long, device=device)
-        self._quat_v = [(int(qa), int(va)) for qa, va in reference._quat_v]
+        sp = reference.spline
+        # the coefficients and gathers on the device; the quaternions' addresses, which the loops read, on the host
+        self._spline = sp._replace(
+            breaks=torch.as_tensor(sp.breaks, **f64), coef=torch.as_tensor(sp.coef, **f64),
+            advance=torch.as_tensor(sp.advance, **f64),
+            scalar_q=torch.as_tensor(sp.scalar_q, dtype=torch.long, device=device),
+            scalar_v=torch.as_tensor(sp.scalar_v, dtype=torch.long, device=device))
 
     def phase(self, t: torch.Tensor) -> torch.Tensor:
         """Gait phase in [0, 1) at times ``t`` (s)."""
@@ -122,24 +121,8 @@ class BatchedReference:
     def __call__(self, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(q^r (N, nq), q̇^r (N, nv)) at times ``t`` (N,), s."""
         t = t.to(torch.float64)
-        tl = torch.remainder(t, self.period)
-        seg = (torch.searchsorted(self._breaks, tl, right=True) - 1).clamp_(0, self._nseg - 1)
-        x = (tl - self._breaks[seg])[:, None]
-        c0, c1, c2, c3 = (self._coef[k, seg, :] for k in range(4))  # (N, nq) each
-        spline = ((c0 * x + c1) * x + c2) * x + c3
-        q = spline + (t / self.period)[:, None] * self._advance
-        dq = (3.0 * c0 * x + 2.0 * c1) * x + c2 + self._advance / self.period
-        v = torch.zeros(len(t), self.nv, dtype=torch.float64, device=self.device)
-        v[:, self._scalar_v] = dq[:, self._scalar_q]
-        for c in self._quat:
-            q[:, c:c + 4] /= torch.linalg.vector_norm(q[:, c:c + 4], dim=1, keepdim=True)
-        for qa, va in self._quat_v:
-            norm = torch.linalg.vector_norm(spline[:, qa:qa + 4], dim=1, keepdim=True)
-            w0, x0, y0, z0 = (spline[:, qa:qa + 4] / norm).unbind(1)
-            a0, b0, c0_, d0 = (dq[:, qa:qa + 4] / norm).unbind(1)
-            v[:, va] = 2 * (w0 * b0 - x0 * a0 - y0 * d0 + z0 * c0_)  # vector part of 2 conj(q) (x) dq
-            v[:, va + 1] = 2 * (w0 * c0_ + x0 * d0 - y0 * a0 - z0 * b0)
-            v[:, va + 2] = 2 * (w0 * d0 - x0 * c0_ + y0 * b0 - z0 * a0)
+        v = torch.empty(len(t), self.nv, dtype=torch.float64, device=self.device)
+        q = _SPLINE(t, *self._spline, v)
         return q.to(self.dtype), v.to(self.dtype)
 
 
@@ -163,20 +146,7 @@ class BatchedState:
         return cls(*(stack(f) for f in ("qpos", "qvel", "act", "actuator_force", "actuator_length", "actuator_velocity")))
 
 
-def _sub_quat(qa: torch.Tensor, qb: torch.Tensor) -> torch.Tensor:
-    """Batched ``mju_subQuat``: the rotation vector (N, 3) of conj(qb) ⊗ qa (what rotates qb into qa)."""
-    wb, xb, yb, zb = qb.unbind(1)
-    wa, xa, ya, za = qa.unbind(1)
-    w = wb * wa + xb * xa + yb * ya + zb * za
-    x = wb * xa - xb * wa - yb * za + zb * ya
-    y = wb * ya + xb * za - yb * wa - zb * xa
-    z = wb * za - xb * ya + yb * xa - zb * wa
-    axis = torch.stack([x, y, z], dim=1)
-    s = torch.linalg.vector_norm(axis, dim=1)
-    angle = 2.0 * torch.atan2(s, w)
-    angle = torch.where(angle > math.pi, angle - 2.0 * math.pi, angle)
-    scale = torch.where(s > 1e-15, angle / s.clamp_min(1e-15), torch.zeros_like(s))
-    return axis * scale[:, None]
+_TORCH = task_arithmetic(torch)  # the task's formulas (mshuman.envs.task_core), with torch
 
 
 class WalkTerms:
@@ -202,11 +172,9 @@ class WalkTerms:
             return torch.as_tensor(np.asarray(a, dtype=np.float64), dtype=dtype, device=device)
 
         lay = env.tracking_layout  # the CPU env's own layout and constants (mshuman.envs.task_core), on the device
-        self.tracking = TrackingLayout(
-            tracked_q=idx(lay.tracked_q), tracked_v=idx(lay.tracked_v), concerned_q=idx(lay.concerned_q),
-            n_concerned=lay.n_concerned, root_quat=lay.root_quat, root_vertical=lay.root_vertical,
-            height_offset=lay.height_offset)
-        self.root_quat = lay.root_quat
+        self.tracked_q, self.tracked_v, self.concerned_q = idx(lay.tracked_q), idx(lay.tracked_v), idx(lay.concerned_q)
+        self.counts, self.root_quat = lay.counts, lay.root_quat
+        self.root_vertical, self.height_offset = lay.root_vertical, lay.height_offset
         self.reward = cfg.reward
         self.termination = cfg.termination
         self.max_qvel_sq = float(cfg.termination.max_qvel) ** 2
@@ -214,25 +182,20 @@ class WalkTerms:
         omap = norm.map
         self.layout = dict(norm.layout)
         self.size = norm.size
-        self.clip = omap.clip
-        self.qpos_columns, self.root_horizontal = idx(omap.qpos_columns), idx(omap.root_horizontal)
-        self.q_offset, self.q_inv, self.v_inv = const(omap.q_offset), const(omap.q_inv), const(omap.v_inv)
-        self.root_inv = float(omap.root_inv)
-        self.muscle_rows, self.act_rows = idx(omap.muscle_rows), idx(omap.act_rows)
-        self.force_scale = const(omap.force_scale)
-        self.length_scale, self.length_offset = const(omap.length_scale), const(omap.length_offset)
-        self.velocity_scale = const(omap.velocity_scale)
+        self.clip = float(omap.clip)
+        self.root_horizontal = idx(omap.root_horizontal)
+        self._obs_arguments = tuple(
+            (idx(a) if a.dtype == np.int64 else const(a)) if isinstance(a, np.ndarray) else a
+            for a in omap.arguments())
 
     # ---- errors, reward, termination ---------------------------------------------------------------
     def errors(self, qpos: torch.Tensor, qvel: torch.Tensor, qref: torch.Tensor, vref: torch.Tensor) -> dict:
         """Per world: squared tracking errors, RMS errors and pelvis heights (``MuscleEnv.tracking_errors``)."""
-        pos_sq, vel_sq, concerned_sq, _ = error_sums(qpos - qref, qvel - vref, self.tracking)
-        if self.root_quat >= 0:  # free root: orientation error as a rotation vector
-            a = self.root_quat
-            rot = _sub_quat(qpos[:, a:a + 4], qref[:, a:a + 4])
-            concerned_sq = concerned_sq + (rot * rot).sum(1)
-        rv = self.tracking.root_vertical
-        return summary_errors(pos_sq, vel_sq, concerned_sq, qpos[:, rv], qref[:, rv], self.tracking)
+        sums = _TORCH.tracking_sums(qpos, qvel, qref, vref, self.tracked_q, self.tracked_v, self.concerned_q,
+                                    self.root_horizontal, self.root_quat)
+        rv = self.root_vertical
+        return error_dict(sums, _TORCH.summary(*sums[:3], qpos[:, rv], qref[:, rv], *self.counts,
+                                               self.height_offset))
 
     def walk_reward(self, errors: dict) -> tuple[torch.Tensor, dict]:
         """(reward (N,), exponent parts): the batched form of :func:`mshuman.envs.rewards.walk_reward`."""
@@ -241,15 +204,13 @@ class WalkTerms:
 
     def fell(self, errors: dict) -> torch.Tensor:
         """Fall: pelvis below ``fall_height_fraction`` of the reference's, or tracked-joint RMS above the limit."""
-        return fell_test(errors, self.termination)
+        term = self.termination
+        return _TORCH.fell(errors["pelvis_height"], errors["reference_pelvis_height"], errors["joint_rms"],
+                           term.fall_height_fraction, term.max_tracking_rms)
 
     def diverged(self, qpos: torch.Tensor, qvel: torch.Tensor, qacc: torch.Tensor | None = None) -> torch.Tensor:
-        """Divergence: a non-finite state (or acceleration) or |q̇|² above ``max_qvel``²."""
-        v2 = (qvel * qvel).sum(1)
-        bad = ~(v2 <= self.max_qvel_sq) | ~torch.isfinite(qpos).all(1)
-        if qacc is not None:
-            bad |= ~torch.isfinite(qacc).all(1)
-        return bad
+        """Divergence: |q̇|² above ``max_qvel``² or a non-finite q̈ (without ``qacc``: a non-finite q)."""
+        return _TORCH.unstable(qvel, qpos if qacc is None else qacc, self.max_qvel_sq)
 
     # ---- observation -------------------------------------------------------------------------------
     def observation(self, s: BatchedState, phase: torch.Tensor, target_qpos: torch.Tensor,
@@ -259,30 +220,12 @@ class WalkTerms:
 
         ``repair`` (N,) bool: worlds whose non-finite entries become 0 (±clip for ±inf), as after a divergence.
         """
-        angle = (2.0 * math.pi) * phase.to(torch.float64)
-        cols, rows = self.qpos_columns, self.muscle_rows
-        parts = [
-            torch.stack([torch.sin(angle), torch.cos(angle)], dim=1).to(self.dtype),
-            (s.qpos[:, cols] - self.q_offset) * self.q_inv,
-            s.qvel * self.v_inv,
-            s.actuator_force[:, rows] * self.force_scale,
-            s.actuator_length[:, rows] * self.length_scale + self.length_offset,
-            s.actuator_velocity[:, rows] * self.velocity_scale,
-            s.act[:, self.act_rows],
-            (target_qpos[:, cols] - self.q_offset) * self.q_inv,
-            target_qvel * self.v_inv,
-            (target_qpos[:, self.root_horizontal] - s.qpos[:, self.root_horizontal]) * self.root_inv,
-        ]
-        obs = torch.cat([p.to(self.dtype) for p in parts], dim=1)
-        if repair is not None:
-            fixed = torch.nan_to_num(obs, nan=0.0, posinf=self.clip, neginf=-self.clip)
-            obs = torch.where(repair[:, None], fixed, obs)
-        clipped = (obs.abs() > self.clip).sum(1)
-        obs = obs.clamp(-self.clip, self.clip)
-        if out is None:
-            return obs.to(torch.float32), clipped
-        out.copy_(obs)
-        return out, clipped
+        out = torch.zeros(len(phase), self.size, dtype=self.dtype, device=self.device) if out is None else out
+        repair = (torch.zeros(len(phase), dtype=torch.bool, device=self.device) if repair is None else repair)[:, None]
+        clipped = _TORCH.observation(out, phase.to(self.dtype)[:, None], s.qpos, s.qvel, s.actuator_force,
+                                     s.actuator_length, s.actuator_velocity, s.act, target_qpos, target_qvel,
+                                     *self._obs_arguments, repair)
+        return (out if out.dtype == torch.float32 else out.to(torch.float32)), clipped
 
 
 # ---- the batched environment --------------------------------------------------------------------------

@@ -33,13 +33,12 @@ length range is empty (L0 = 0) is observed in metres instead.
 
 from __future__ import annotations
 
-import math
 
 import mujoco
 import numpy as np
 
 from mshuman.envs.config import ObservationScales
-from mshuman.envs.kernels import fill_observation
+from mshuman.envs.kernels import observation
 from mshuman.envs.task_core import ObservationMap, index_array
 from mshuman.models.muscle import MuscleParams
 
@@ -133,33 +132,27 @@ class ObservationNormaliser:
         self.buffer = np.zeros(self.size)
         self.last = np.zeros(self.size, dtype=np.float32)
         self._views = {name: self.buffer[s] for name, s in self.layout.items()}
-        # the map's constants in the order of the kernels' (kernels.fill_observation) trailing arguments
-        self.kernel_constants = (self.qpos_columns, self._q_offset, self._q_inv, self._v_inv, self._muscle_index,
-                                 self._act_index, self._force_scale, self._length_scale, self._length_offset,
-                                 self._velocity_scale, self.root_horizontal, self._root_inv, self.clip)
         # the same constants, public, for the batched backend (mshuman.envs.task_core.ObservationMap)
         self.map = ObservationMap(
             qpos_columns=self.qpos_columns, root_horizontal=self.root_horizontal, q_offset=self._q_offset,
             q_inv=self._q_inv, v_inv=self._v_inv, root_inv=self._root_inv, muscle_rows=self._muscle_rows,
             act_rows=self._act_rows, force_scale=self._force_scale, length_scale=self._length_scale,
             length_offset=self._length_offset, velocity_scale=self._velocity_scale, clip=self.clip)
+        self.arguments = self.map.arguments()  # as the compiled observation takes them
 
     def fill(self, data: mujoco.MjData, phase: float, target_qpos: np.ndarray, target_qvel: np.ndarray,
              task: dict[str, np.ndarray] | None = None, repair: bool = False) -> tuple[np.ndarray, int]:
         """The normalised observation (float32, a new array) and how many entries were clipped to ±10.
 
         ``repair`` replaces non-finite values by 0 (used after a divergence, so the last observation stays
-        usable by a learner). The env's step writes the same observation with
-        :func:`mshuman.envs.kernels.after_physics` (:attr:`kernel_constants`, :meth:`write_task`,
-        :meth:`publish`).
+        usable by a learner). The env's step writes the same observation in its compiled readout
+        (:func:`mshuman.envs.kernels.step_readout`, after :meth:`write_task`).
         """
         self.write_task(task)
-        angle = 2.0 * math.pi * phase
-        clipped = fill_observation(
-            self.buffer, math.sin(angle), math.cos(angle), data.qpos, data.qvel, data.actuator_force,
-            data.actuator_length, data.actuator_velocity, data.act, target_qpos, target_qvel, *self.kernel_constants,
-            repair)
-        return self.publish(), clipped
+        clipped = observation(self.buffer, np.full(1, phase), data.qpos, data.qvel, data.actuator_force,
+                              data.actuator_length, data.actuator_velocity, data.act, target_qpos, target_qvel,
+                              *self.arguments, repair)
+        return self.publish(), int(clipped)
 
     def write_task(self, task: dict[str, np.ndarray] | None) -> None:
         """Write the task entries (raw values, scaled here) into the buffer; the kernel clips them with the rest."""

@@ -1,17 +1,22 @@
-"""The imitation task's arithmetic, written once for one state (NumPy, :class:`~mshuman.envs.base.MuscleEnv`)
-and for a batch of worlds (torch, :class:`~mshuman.envs.batched.WalkTerms`): which coordinates are tracked,
-the tracking-error sums behind the reward, the fall test, and the constants of the observation's linear map.
+"""The imitation task's arithmetic, written once over a batch axis: which coordinates are tracked, the
+tracking-error sums behind the reward, the summary errors, the fall and divergence tests, the free root's
+orientation error and the observation's linear map.
 
-Every function indexes the last axis only and uses operators both array libraries share, so a state is an
-array of shape ``(n,)`` on the CPU and ``(N, n)`` for N worlds; the free root's orientation error (a
-quaternion difference) is the one part each side computes with its own library (``mju_subQuat``, and its
-batched form in torch). The reward's formula is :func:`mshuman.envs.rewards.walk_reward_value`, also written
-once, over these sums.
+:func:`task_arithmetic` writes each formula once, for an array library ``xp`` that has NumPy's names for the
+few functions it calls (``sqrt``, ``arctan2``, ``where``, ``isfinite``, ``logical_*``, ``concatenate``,
+``sin``, ``cos``, ``clip``, ``abs``: NumPy and torch both do). Every function indexes the last axis only, so a
+state is an array of shape ``(n,)`` for one env and ``(N, n)`` for N worlds. The CPU env compiles the NumPy
+form with Numba (:mod:`mshuman.envs.kernels`, which adds what only MuJoCo's CPU state has: the warning
+counters and the step's packed inputs); the batched backend (:class:`~mshuman.envs.batched.WalkTerms`) calls
+the torch form. Compiled by Numba, the sums run in index order, as the tests' loops do. The reward's formula is
+:func:`mshuman.envs.rewards.walk_reward_value`, also written once, over these sums.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -36,35 +41,10 @@ class TrackingLayout:
     root_vertical: int  # qpos address of the root's vertical translation
     height_offset: float  # m: pelvis height minus the root's vertical coordinate
 
-
-def error_sums(dq, dv, layout: TrackingLayout):
-    """(position², velocity², concerned², position errors) of ``dq = q - q_ref`` and ``dv = q̇ - q̇_ref``: sums of
-    squares over the last axis (without the free root's orientation, which the caller adds)."""
-    eq = dq[..., layout.tracked_q]
-    ev = dv[..., layout.tracked_v]
-    ec = dq[..., layout.concerned_q]
-    return (eq * eq).sum(-1), (ev * ev).sum(-1), (ec * ec).sum(-1), eq
-
-
-def summary_errors(pos_sq, vel_sq, concerned_sq, root_z, ref_root_z, layout: TrackingLayout) -> dict:
-    """The errors a step reports and the termination reads: sums, RMS values and pelvis heights, from the sums
-    and the root's vertical coordinate (``q[..., layout.root_vertical]``) of the state and the reference."""
-    n_q, n_v = max(len(layout.tracked_q), 1), max(len(layout.tracked_v), 1)
-    return {
-        "position_sq": pos_sq, "velocity_sq": vel_sq, "concerned_sq": concerned_sq,
-        "joint_rms": (pos_sq / n_q) ** 0.5,
-        "velocity_rms": (vel_sq / n_v) ** 0.5,
-        "concerned_rms": (concerned_sq / layout.n_concerned) ** 0.5,
-        "pelvis_height": layout.height_offset + root_z,
-        "reference_pelvis_height": layout.height_offset + ref_root_z,
-    }
-
-
-def fell_test(errors: dict, termination):
-    """The fall test: pelvis below ``fall_height_fraction`` of the reference's, or tracked-joint RMS above
-    ``max_tracking_rms`` (a bool, or a bool array of the batch)."""
-    return ((errors["pelvis_height"] < termination.fall_height_fraction * errors["reference_pelvis_height"])
-            | (errors["joint_rms"] > termination.max_tracking_rms))
+    @property
+    def counts(self) -> tuple[float, float, float]:
+        """(tracked positions, tracked velocities, concerned coordinates), each at least 1: the RMS divisors."""
+        return float(max(len(self.tracked_q), 1)), float(max(len(self.tracked_v), 1)), float(self.n_concerned)
 
 
 @dataclass(frozen=True)
@@ -87,3 +67,124 @@ class ObservationMap:
     length_offset: np.ndarray
     velocity_scale: np.ndarray
     clip: float
+
+    def arguments(self) -> tuple:
+        """The map's constants in the order of :func:`task_arithmetic`'s ``observation`` after its state
+        arguments (index arrays as int64)."""
+        return (index_array(self.qpos_columns), self.q_offset, self.q_inv, self.v_inv, index_array(self.muscle_rows),
+                index_array(self.act_rows), self.force_scale, self.length_scale, self.length_offset,
+                self.velocity_scale, index_array(self.root_horizontal), float(self.root_inv), float(self.clip))
+
+
+class TaskArithmetic(NamedTuple):
+    """The task's per-step formulas for one array library (:func:`task_arithmetic`)."""
+
+    quat_error_sq: Callable
+    tracking_sums: Callable
+    summary: Callable
+    fell: Callable
+    unstable: Callable
+    observation: Callable
+
+
+def _plain(f):
+    return f
+
+
+def task_arithmetic(xp, jit: Callable = _plain) -> TaskArithmetic:
+    """The task's formulas over the last axis, for the array library ``xp`` (``numpy`` or ``torch``), each
+    function passed through ``jit`` as it is defined (``numba.njit(...)`` for the CPU env's compiled form, so
+    that the functions may call one another compiled)."""
+
+    @jit
+    def quat_error_sq(q, ref):
+        """``|mju_subQuat(q, ref)|²`` of quaternions (…, 4) -> (…): the squared angle (rad²) of the rotation from
+        the reference orientation to the current one, the shorter way round. As MuJoCo computes it: the
+        quaternion ``conj(ref) * q``, its angle ``2 atan2(|xyz|, w)``, less 2π beyond π; no axis (|xyz| below
+        mju_normalize3's 1e-15), no angle."""
+        aw, ax, ay, az = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+        bw, bx, by, bz = ref[..., 0], -ref[..., 1], -ref[..., 2], -ref[..., 3]
+        x = bw * ax + bx * aw + by * az - bz * ay
+        y = bw * ay - bx * az + by * aw + bz * ax
+        z = bw * az + bx * ay - by * ax + bz * aw
+        w = bw * aw - bx * ax - by * ay - bz * az
+        s = xp.sqrt(x * x + y * y + z * z)
+        angle = 2.0 * xp.arctan2(s, w)
+        angle = xp.where(angle > math.pi, angle - 2.0 * math.pi, angle)
+        angle = xp.where(s >= 1e-15, angle, 0.0)
+        return angle * angle
+
+    @jit
+    def tracking_sums(qpos, qvel, ref_q, ref_v, tracked_q, tracked_v, concerned_q, root_horizontal, root_quat):
+        """(position², velocity², concerned², pelvis offset from the reference in the horizontal plane (m)) of a
+        state against its reference: sums of squared errors over ``tracked_q``, ``tracked_v`` and
+        ``concerned_q``, a free root's orientation error (:func:`quat_error_sq` of the quaternion at qpos
+        address ``root_quat``; -1: none) added to the concerned sum."""
+        eq = qpos[..., tracked_q] - ref_q[..., tracked_q]
+        ev = qvel[..., tracked_v] - ref_v[..., tracked_v]
+        ec = qpos[..., concerned_q] - ref_q[..., concerned_q]
+        eh = qpos[..., root_horizontal] - ref_q[..., root_horizontal]
+        concerned = (ec * ec).sum(-1)
+        if root_quat >= 0:
+            concerned = concerned + quat_error_sq(qpos[..., root_quat:root_quat + 4],
+                                                  ref_q[..., root_quat:root_quat + 4])
+        return (eq * eq).sum(-1), (ev * ev).sum(-1), concerned, xp.sqrt((eh * eh).sum(-1))
+
+    @jit
+    def summary(pos_sq, vel_sq, concerned_sq, root_z, ref_root_z, n_q, n_v, n_concerned, height_offset):
+        """(joint RMS, velocity RMS, concerned RMS, pelvis height, reference pelvis height) from the sums, the
+        counts behind them (:attr:`TrackingLayout.counts`) and the root's vertical coordinate of the state and
+        the reference."""
+        return (xp.sqrt(pos_sq / n_q), xp.sqrt(vel_sq / n_v), xp.sqrt(concerned_sq / n_concerned),
+                height_offset + root_z, height_offset + ref_root_z)
+
+    @jit
+    def fell(pelvis, ref_pelvis, joint_rms, fall_fraction, max_rms):
+        """The fall test: pelvis below ``fall_fraction`` of the reference's, or tracked-joint RMS above
+        ``max_rms``."""
+        return xp.logical_or(pelvis < fall_fraction * ref_pelvis, joint_rms > max_rms)
+
+    @jit
+    def unstable(qvel, qacc, max_qvel_sq):
+        """The state test of divergence: ``|q̇|² > max_qvel_sq`` or a non-finite sum of ``qacc`` (NaN and inf
+        fail both)."""
+        return xp.logical_not(xp.logical_and((qvel * qvel).sum(-1) <= max_qvel_sq, xp.isfinite(qacc.sum(-1))))
+
+    @jit
+    def observation(out, phase, qpos, qvel, force, length, velocity, act, target_q, target_v, qpos_columns,
+                    q_offset, q_inv, v_inv, muscle_rows, act_rows, force_scale, length_scale, length_offset,
+                    velocity_scale, root_horizontal, root_inv, clip, repair):
+        """Write the observation into ``out`` (…, size): its standard parts (``ObservationMap``, from the
+        state, the gait ``phase`` (…, 1) in cycles and the targets) in the layout of
+        :class:`~mshuman.envs.observation.ObservationNormaliser`, the task entries after them left as the
+        caller wrote them; then, over all of ``out``, non-finite values replaced by 0 / ±clip where ``repair``
+        (a bool, or (…, 1) bools), and everything clipped to ±clip. Returns the entries clipped (…)."""
+        angle = 2.0 * math.pi * phase
+        parts = xp.concatenate((
+            xp.sin(angle), xp.cos(angle),
+            (qpos[..., qpos_columns] - q_offset) * q_inv,
+            qvel * v_inv,
+            force[..., muscle_rows] * force_scale,
+            length[..., muscle_rows] * length_scale + length_offset,
+            velocity[..., muscle_rows] * velocity_scale,
+            act[..., act_rows],
+            (target_q[..., qpos_columns] - q_offset) * q_inv,
+            target_v * v_inv,
+            (target_q[..., root_horizontal] - qpos[..., root_horizontal]) * root_inv), axis=-1)
+        out[..., :parts.shape[-1]] = parts
+        x = out
+        broken = xp.logical_and(repair, xp.logical_not(xp.isfinite(x)))
+        x = xp.where(broken, xp.where(x != x, 0.0, xp.where(x > 0, clip, -clip)), x)
+        clipped = (xp.abs(x) > clip).sum(-1)
+        out[..., :] = xp.clip(x, -clip, clip)
+        return clipped
+
+    return TaskArithmetic(quat_error_sq, tracking_sums, summary, fell, unstable, observation)
+
+
+
+def error_dict(sums, summary) -> dict:
+    """The step's ``tracking_error`` entries by name, from ``tracking_sums``'s first three values and
+    ``summary``'s five."""
+    return dict(zip(("position_sq", "velocity_sq", "concerned_sq"), sums[:3])) | dict(zip(
+        ("joint_rms", "velocity_rms", "concerned_rms", "pelvis_height", "reference_pelvis_height"), summary))

@@ -12,8 +12,8 @@ Two types:
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
+from typing import Callable, NamedTuple
 
 import mujoco
 import numpy as np
@@ -133,56 +133,86 @@ class Reference:
         return ModelReference(model, table, self.framerate, cyclic=self.cyclic, period=self.period, advance=advance)
 
 
-@njit(cache=True, nogil=True)
-def _spline_state(t, breaks, coef, cyclic, period, duration, advance, scalar_q, scalar_v, quat_q, quat_pairs, q, v):
-    """Write q^r and q̇^r at times ``t`` into the rows of ``q`` (n, nq) and ``v`` (n, nv).
+class Spline(NamedTuple):
+    """A :class:`ModelReference`'s piecewise cubic and what its queries need besides (``ModelReference.spline``):
+    the break times (segments + 1,) and coefficients (4, segments, nq), highest power first, whether it is a cycle
+    (with its ``period`` and per-cycle ``advance`` (nq,)) or a clip of ``duration`` s, and the qvel layout: hinge,
+    slide and free-translation columns ``scalar_q`` -> ``scalar_v``, quaternion columns ``quat_q`` and their
+    (qpos, qvel) address pairs ``quat_pairs`` (k, 2)."""
 
-    The spline (breaks, coefficients (4, segments, nq), highest power first) is evaluated at the local time
-    (t mod period for a cycle, t clamped to [0, duration] for a clip) with its derivative; a cycle adds
-    ``advance`` per period (t / period of it to q, advance / period to q̇); quaternions are normalised; q̇
-    copies the derivative of hinge/slide/free-translation columns (``scalar_q`` -> ``scalar_v``) and turns
-    each quaternion's derivative into the angular velocity 2 conj(q) ⊗ dq/dt (vector part, q normalised);
-    a clip's q̇ is 0 outside [0, duration]."""
-    nseg, nq = coef.shape[1], coef.shape[2]
-    raw = np.empty(nq)
-    der = np.empty(nq)
-    for n in range(t.size):
-        x = t[n]
-        if cyclic:
-            tl, cycles = x % period, x / period
-        else:
-            tl, cycles = min(max(x, 0.0), duration), 0.0
-        seg = min(max(np.searchsorted(breaks, tl, side="right") - 1, 0), nseg - 1)
-        d = tl - breaks[seg]
+    breaks: np.ndarray
+    coef: np.ndarray
+    cyclic: bool
+    period: float
+    duration: float
+    advance: np.ndarray
+    scalar_q: np.ndarray
+    scalar_v: np.ndarray
+    quat_q: np.ndarray
+    quat_pairs: np.ndarray
+
+
+def _plain(f):
+    return f
+
+
+def spline_arithmetic(xp, searchsorted: Callable, jit: Callable = _plain) -> Callable:
+    """The reference's evaluation, written once for the array library ``xp`` (``numpy`` compiled by Numba for
+    the CPU queries, ``torch`` for the batched backend): ``spline_state(t, *spline, v) -> q``.
+    ``searchsorted(breaks, x)`` is the library's right-sided search; ``jit`` compiles (``numba.njit``)."""
+
+    @jit
+    def spline_state(t, breaks, coef, cyclic, period, duration, advance, scalar_q, scalar_v, quat_q, quat_pairs, v):
+        """q^r (n, nq) at times ``t`` (n,), and q̇^r written into ``v`` (n, nv).
+
+        The spline is evaluated at the local time (t mod period for a cycle, t clamped to [0, duration] for a
+        clip) with its derivative; a cycle adds ``advance`` per period (t / period of it to q, advance / period
+        to q̇); quaternions are normalised; q̇ copies the derivative of hinge/slide/free-translation columns
+        (``scalar_q`` -> ``scalar_v``) and turns each quaternion's derivative into the angular velocity
+        2 conj(q) ⊗ dq/dt (vector part, q normalised); a clip's q̇ is 0 outside [0, duration]. The loops run
+        over ``quat_q`` and ``quat_pairs``, index arrays on the host."""
+        tl = t % period if cyclic else xp.clip(t, 0.0, duration)
+        seg = xp.clip(searchsorted(breaks, tl) - 1, 0, coef.shape[1] - 1)
+        d = (tl - breaks[seg])[:, None]
         d2 = d * d
         d3 = d2 * d
-        for j in range(nq):
-            raw[j] = d3 * coef[0, seg, j] + d2 * coef[1, seg, j] + d * coef[2, seg, j] + coef[3, seg, j]
-            der[j] = 3.0 * d2 * coef[0, seg, j] + 2.0 * d * coef[1, seg, j] + coef[2, seg, j]
-        outside = not cyclic and duration > 0 and (x < 0.0 or x > duration)
-        for j in range(nq):
-            q[n, j] = raw[j] + cycles * advance[j] if cyclic else raw[j]
-            if cyclic:
-                der[j] += advance[j] / period
-            elif outside:
-                der[j] = 0.0
-        for k in range(quat_q.size):
+        c0, c1, c2, c3 = coef[0][seg], coef[1][seg], coef[2][seg], coef[3][seg]
+        raw = d3 * c0 + d2 * c1 + d * c2 + c3
+        der = 3.0 * d2 * c0 + 2.0 * d * c1 + c2
+        if cyclic:
+            q = raw + (t / period)[:, None] * advance
+            der = der + advance / period
+        else:
+            q = raw * 1.0
+            if duration > 0:
+                der = xp.where(xp.logical_or(t < 0.0, t > duration)[:, None], 0.0, der)
+        for k in range(quat_q.shape[0]):
             c = quat_q[k]
-            norm = math.sqrt(q[n, c] ** 2 + q[n, c + 1] ** 2 + q[n, c + 2] ** 2 + q[n, c + 3] ** 2)
-            for i in range(4):
-                q[n, c + i] /= norm
-        for j in range(v.shape[1]):
-            v[n, j] = 0.0
-        for k in range(scalar_q.size):
-            v[n, scalar_v[k]] = der[scalar_q[k]]
+            qc = q[:, c:c + 4]
+            norm = xp.sqrt(qc[:, 0] * qc[:, 0] + qc[:, 1] * qc[:, 1] + qc[:, 2] * qc[:, 2] + qc[:, 3] * qc[:, 3])
+            q[:, c:c + 4] = qc / norm[:, None]
+        v[:, :] = 0.0
+        v[:, scalar_v] = der[:, scalar_q]
         for k in range(quat_pairs.shape[0]):
             qa, va = quat_pairs[k, 0], quat_pairs[k, 1]
-            norm = math.sqrt(raw[qa] ** 2 + raw[qa + 1] ** 2 + raw[qa + 2] ** 2 + raw[qa + 3] ** 2)
-            w0, x0, y0, z0 = raw[qa] / norm, raw[qa + 1] / norm, raw[qa + 2] / norm, raw[qa + 3] / norm
-            a0, b0, c0, d0 = der[qa] / norm, der[qa + 1] / norm, der[qa + 2] / norm, der[qa + 3] / norm
-            v[n, va] = 2.0 * (w0 * b0 - x0 * a0 - y0 * d0 + z0 * c0)
-            v[n, va + 1] = 2.0 * (w0 * c0 + x0 * d0 - y0 * a0 - z0 * b0)
-            v[n, va + 2] = 2.0 * (w0 * d0 - x0 * c0 + y0 * b0 - z0 * a0)
+            r, e = raw[:, qa:qa + 4], der[:, qa:qa + 4]
+            norm = xp.sqrt(r[:, 0] * r[:, 0] + r[:, 1] * r[:, 1] + r[:, 2] * r[:, 2] + r[:, 3] * r[:, 3])
+            w0, x0, y0, z0 = r[:, 0] / norm, r[:, 1] / norm, r[:, 2] / norm, r[:, 3] / norm
+            a0, b0, c0, d0 = e[:, 0] / norm, e[:, 1] / norm, e[:, 2] / norm, e[:, 3] / norm
+            v[:, va] = 2.0 * (w0 * b0 - x0 * a0 - y0 * d0 + z0 * c0)
+            v[:, va + 1] = 2.0 * (w0 * c0 + x0 * d0 - y0 * a0 - z0 * b0)
+            v[:, va + 2] = 2.0 * (w0 * d0 - x0 * c0 + y0 * b0 - z0 * a0)
+        return q
+
+    return spline_state
+
+
+@njit(cache=True, nogil=True)
+def _search_right(a, x):
+    return np.searchsorted(a, x, side="right")
+
+
+_spline_state = spline_arithmetic(np, _search_right, njit(cache=True, nogil=True))  # compiled for the CPU queries
 
 
 def _quat_columns(model: mujoco.MjModel) -> list[int]:
@@ -245,26 +275,26 @@ class ModelReference:
             self._spline = CubicSpline(tt, y, axis=0, bc_type="periodic")
         else:
             self._spline = CubicSpline(t, table, axis=0, bc_type="natural")
-        # the spline's piecewise cubic coefficients, evaluated directly by the queries (_spline_state)
-        self._breaks = np.ascontiguousarray(self._spline.x, dtype=float)
-        self._coef = np.ascontiguousarray(self._spline.c, dtype=float)  # (4, segments, nq), highest power first
         # qvel layout: map qpos columns of hinge/slide joints to dof columns
-        self._scalar_q, self._scalar_v, self._quat_v = [], [], []
+        scalar_q, scalar_v, quat_pairs = [], [], []
         for j in range(model.njnt):
             qa, va, jt = int(model.jnt_qposadr[j]), int(model.jnt_dofadr[j]), model.jnt_type[j]
             if int(jt) in SCALAR_JOINT_TYPES:
-                self._scalar_q.append(qa)
-                self._scalar_v.append(va)
+                scalar_q.append(qa)
+                scalar_v.append(va)
             elif jt == mujoco.mjtJoint.mjJNT_FREE:
-                self._scalar_q += [qa, qa + 1, qa + 2]
-                self._scalar_v += [va, va + 1, va + 2]
-                self._quat_v.append((qa + 3, va + 3))
+                scalar_q += [qa, qa + 1, qa + 2]
+                scalar_v += [va, va + 1, va + 2]
+                quat_pairs.append((qa + 3, va + 3))
             else:
-                self._quat_v.append((qa, va))
-        self._scalar_q = np.array(self._scalar_q, dtype=np.int64)
-        self._scalar_v = np.array(self._scalar_v, dtype=np.int64)
-        self._quat_q = np.array(self._quat, dtype=np.int64)
-        self._quat_pairs = np.array(self._quat_v, dtype=np.int64).reshape(-1, 2)  # (qpos, qvel) address pairs
+                quat_pairs.append((qa, va))
+        # the spline's piecewise cubic coefficients, evaluated directly by the queries (spline_arithmetic)
+        self.spline = Spline(
+            breaks=np.ascontiguousarray(self._spline.x, dtype=float),
+            coef=np.ascontiguousarray(self._spline.c, dtype=float), cyclic=bool(cyclic), period=self.period,
+            duration=self.duration, advance=self.advance, scalar_q=np.array(scalar_q, dtype=np.int64),
+            scalar_v=np.array(scalar_v, dtype=np.int64), quat_q=np.array(self._quat, dtype=np.int64),
+            quat_pairs=np.array(quat_pairs, dtype=np.int64).reshape(-1, 2))
 
     # ---- walking facts -----------------------------------------------------------------------------
     @property
@@ -299,9 +329,8 @@ class ModelReference:
         pass over the times (:func:`_spline_state`), so a table of 64 control times (an episode start) costs
         about as much as one query."""
         t_arr = np.atleast_1d(np.asarray(t, dtype=float)).ravel()
-        q, v = np.empty((len(t_arr), self.nq)), np.empty((len(t_arr), self.nv))
-        _spline_state(t_arr, self._breaks, self._coef, self.cyclic, self.period, self.duration, self.advance,
-                      self._scalar_q, self._scalar_v, self._quat_q, self._quat_pairs, q, v)
+        v = np.empty((len(t_arr), self.nv))
+        q = _spline_state(t_arr, *self.spline, v)
         return (q[0], v[0]) if np.ndim(t) == 0 else (q, v)
 
     def qpos(self, t) -> np.ndarray:
