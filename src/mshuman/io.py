@@ -13,10 +13,13 @@ import contextlib
 import json
 import os
 import shutil
+import zipfile
 from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
+
+from mshuman.errors import MshumanError
 
 
 def temporary_name(path: Path) -> Path:
@@ -66,8 +69,6 @@ def save_npz_atomic(path: str | Path, *, compressed: bool = True, **arrays: np.n
 def check_free_space(path: str | Path, need_bytes: int, what: str) -> None:
     """Raise :class:`MshumanError` unless the disk that holds (or will hold) ``path`` is writable and has
     ``need_bytes`` free; ``what`` names what needs them (e.g. "one checkpoint of this run")."""
-    from mshuman.errors import MshumanError
-
     probe = Path(path).absolute()
     while not probe.exists() and probe != probe.parent:
         probe = probe.parent
@@ -99,8 +100,6 @@ DAMAGED_HINT = "the file is damaged (a full disk or a copy cut short?); restore 
 def read_json(path: str | Path, expect: type | tuple = (dict, list), *, hint: str = DAMAGED_HINT):
     """The JSON in ``path``, which must parse and be of type ``expect``; else :class:`MshumanError` naming the
     file, what is wrong and ``hint``."""
-    from mshuman.errors import MshumanError
-
     path = Path(path)
     try:
         obj = json.loads(path.read_text())
@@ -118,10 +117,6 @@ def read_npz(path: str | Path, members: tuple[str, ...] = (), *, hint: str = DAM
     """Every array of the ``.npz`` at ``path`` (loaded, checked by the zip's CRCs; members pickled as Python
     objects are left out), which must hold ``members``; else :class:`MshumanError` naming the file, what is
     wrong and ``hint``."""
-    import zipfile
-
-    from mshuman.errors import MshumanError
-
     path = Path(path)
     if path.is_file() and not zipfile.is_zipfile(path):
         raise MshumanError(f"{path}: not a .npz file (no zip archive: empty, cut short or another format); {hint}")

@@ -21,6 +21,7 @@ the PCA's ``pca_explained_variance_ratio`` on the training frames for ``pca-ica`
 
 from __future__ import annotations
 
+import copy
 import itertools
 import pickle
 import time
@@ -270,8 +271,6 @@ class AutoencoderLatent(LatentModel):
             nets = self.__dict__.setdefault("_device_decoders", {})
             key = str(z.device)
             if key not in nets:
-                import copy
-
                 nets[key] = copy.deepcopy(self.net.decoder).to(z.device)
             with self._torch.no_grad():
                 y = nets[key](z.float())

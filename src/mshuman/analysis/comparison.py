@@ -25,11 +25,14 @@ from pathlib import Path
 
 import numpy as np
 
+from mshuman.analysis.scorecard import DEFAULT_SECONDS, scorecard
+from mshuman.analysis.style import BAND_ALPHA, method_color
 from mshuman.envs import TASKS
 from mshuman.errors import MshumanError
-from mshuman.io import atomic_path, write_text_atomic
-from mshuman.training.methods import METHODS
+from mshuman.io import atomic_path, write_json_atomic, write_text_atomic
+from mshuman.training.compare import run_grid
 from mshuman.training.evaluation import BASELINES
+from mshuman.training.methods import METHODS
 
 BASELINE_ORDER = tuple(BASELINES)
 BASELINE_TITLES = {"passive": "Passive (u = 0)", "random": "Random u"}  # how the table and the curves name them
@@ -217,8 +220,6 @@ def plot_learning_curves(runs: list[RunSummary], path: str | Path, dpi: int = 12
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mshuman.analysis.style import BAND_ALPHA, method_color
-
     tasks = _ordered({r.task for r in runs}, tuple(TASKS))
     methods = _ordered({r.method for r in runs}, tuple(METHODS))
     if not tasks:
@@ -278,8 +279,6 @@ def run_card(path: str | Path, episodes: int, seed: int = CARD_SEED, seconds: fl
     """The walking score card of the run's best-evaluated policy (the stage whose ``best/`` scored highest: the
     policy behind its maximum return), cached as the run's ``scorecard.json`` and made again when the cached
     one was made with other episodes, seed or length."""
-    from mshuman.analysis.scorecard import DEFAULT_SECONDS, scorecard
-
     path = Path(path)
     seconds = DEFAULT_SECONDS if seconds is None else float(seconds)
     key = {"episodes": int(episodes), "seed": int(seed), "seconds": seconds}
@@ -297,8 +296,6 @@ def run_card(path: str | Path, episodes: int, seed: int = CARD_SEED, seconds: fl
     card = scorecard(path, episodes=episodes, seed=seed, seconds=seconds, stage=stage, best=stage is not None,
                      progress=progress)
     card["card_key"] = key
-    from mshuman.io import write_json_atomic
-
     write_json_atomic(cached, card)
     return card
 
@@ -369,8 +366,6 @@ def write_comparison(run_dirs: list[str | Path], out: str | Path, card_episodes:
     md, csv_path = write_table(rows, out / "table.md", out / "table.csv")
     cards = {r.path: run_card(r.path, card_episodes, progress=progress) for r in runs if card_episodes > 0
              and r.complete}
-    from mshuman.io import write_json_atomic
-
     table = write_json_atomic(out / "table.json", table_json(runs, cards), parents=True)
     png = plot_learning_curves(runs, out / "learning_curves.png")
     return {"table_md": str(md), "table_csv": str(csv_path), "table_json": str(table),
@@ -385,8 +380,6 @@ def compare_grid(tasks: list[str], methods: list[str], seeds: list[int], out: st
     Returns :func:`write_comparison`'s paths and rows (``rows`` empty when no run finished) with the grid's
     ``runs`` and ``failed``.
     """
-    from mshuman.training.compare import run_grid
-
     card_episodes = int(options.pop("card_episodes", 0) or 0)
     progress = bool(options.get("progress", True))
 

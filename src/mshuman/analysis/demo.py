@@ -9,14 +9,23 @@ does not walk: the demo shows the whole pipeline and where its outputs are.
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
-from mshuman.io import write_json_atomic
+from mshuman.analysis.comparison import load_run, plot_learning_curves
+from mshuman.analysis.scorecard import evaluate_with_card, format_card
+from mshuman.analysis.style import REFERENCE_STYLE, method_color
 from mshuman.errors import MshumanError
+from mshuman.io import write_json_atomic
+from mshuman.models.registry import locate
+from mshuman.models.rendering import rendering_problem, write_video
+from mshuman.paths import committed_policy
+from mshuman.training.config import TrainConfig, apply_overrides, preset
+from mshuman.training.evaluation import load_policy, rollout
 
 DEMO_JOINTS = ("hip_flexion", "knee_angle", "ankle_angle")
 DEMO_MODEL = "ms-human-700-locomotion"  # the demo's model when no model is named and its files are found
@@ -37,8 +46,6 @@ def plot_joint_angles(episode: dict, model: mujoco.MjModel, joint_names: dict[st
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from mshuman.analysis.style import REFERENCE_STYLE, method_color
 
     cols = []
     for j in DEMO_JOINTS:
@@ -72,12 +79,6 @@ def run_demo(out: str | Path = "mshuman-demo", *, model: str | None = None, mode
 
     Returns a dict of the output paths and the evaluation summary (also written to ``out/summary.json``).
     """
-    from mshuman.analysis.comparison import load_run, plot_learning_curves
-    from mshuman.models.rendering import rendering_problem
-    from mshuman.analysis.scorecard import evaluate_with_card
-    from mshuman.models.registry import locate
-    from mshuman.training.config import TrainConfig, apply_overrides, preset
-    from mshuman.training.evaluation import load_policy
     from mshuman.training.runner import resume, train
 
     out = Path(out)
@@ -140,11 +141,6 @@ def walking_policy(model: str, path: Path, seconds: float, can_render: bool = Tr
     """The committed policy that walks on ``model`` (:data:`WALKING_POLICIES`), filmed into ``path`` for
     ``seconds``, with the fall-test-only row of the score card it was committed with; ``{"note": ...}`` saying
     which command shows walking where there is none here."""
-    import json
-
-    from mshuman.paths import committed_policy
-    from mshuman.training.evaluation import load_policy
-
     name = WALKING_POLICIES.get(model)
     where = committed_policy(name) if name else None
     if where is None:
@@ -174,9 +170,6 @@ def demo_video(env, predict, path: Path, seconds: float, can_render: bool = True
     as an MP4 at 25 frames per second of simulated time; ``(path, seconds drawn, episodes)``. Without
     rendering (``can_render`` False) the same episodes are run undrawn (for the joint-angle plot) and the path
     is None."""
-    from mshuman.models.rendering import write_video
-    from mshuman.training.evaluation import rollout
-
     dt = env.unwrapped.control_dt
     every = 2  # 25 frames per second of simulated time at the 50 Hz control rate
     frames: list | None = [] if can_render else None
@@ -190,8 +183,6 @@ def demo_video(env, predict, path: Path, seconds: float, can_render: bool = True
 
 def print_summary(summary: dict) -> None:
     """Where everything is, for the user."""
-    from mshuman.analysis.scorecard import format_card
-
     ev = summary["evaluation"]
     best = summary["max_eval_return"]
     lines = [

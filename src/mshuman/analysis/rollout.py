@@ -20,9 +20,13 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from mshuman.analysis.muscle_groups import resolve_groups
 from mshuman.errors import MshumanError
-from mshuman.models.profile import SAGITTAL_JOINTS, SIDES, Profile  # SIDES: column order of contact flags and foot positions
-
+from mshuman.models.profile import (  # SIDES: column order of contact flags and foot positions
+    SAGITTAL_JOINTS,
+    SIDES,
+    Profile,
+)
 
 
 @dataclass
@@ -171,8 +175,6 @@ class Layout:
         ``muscle_ids``: the actuator of each column of the rollouts' ``act``/``ctrl`` (a task's muscle order);
         default: column = actuator id.
         """
-        from mshuman.analysis.muscle_groups import resolve_groups
-
         joints = {}
         for spec in SAGITTAL_JOINTS:
             for side in SIDES:

@@ -15,20 +15,24 @@ floor).
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
+from mshuman.analysis.config import AnalysisConfig, VideoConfig
 from mshuman.analysis.emg import EmgData, load_emg_csv, parse_mapping
 from mshuman.analysis.muscle_groups import resolve_target
 from mshuman.analysis.report import write_partial_report, write_report
 from mshuman.analysis.rollout import Layout, Rollout, kinematic_rollout
-from mshuman.analysis.config import AnalysisConfig, VideoConfig
+from mshuman.analysis.scorecard import check_seeds
 from mshuman.analysis.summary import EmgTarget, NoGaitCycleError, summarise
 from mshuman.errors import MshumanError
+from mshuman.models import load_model
 from mshuman.models.profile import Profile
+from mshuman.training.rundir import RunDirectory
 
 POLICIES = ("run", "reference")
 
@@ -55,9 +59,6 @@ def _policy_rollouts(run: Path, episodes: int, seed: int, progress: bool, settin
         from mshuman.training import load_policy, rollout
     except ImportError as exc:
         raise MshumanError(f"this build has no training package ({exc}); use --policy reference") from exc
-    from mshuman.analysis.scorecard import check_seeds
-    from mshuman.training.rundir import RunDirectory
-
     check_seeds(RunDirectory.open(run).config(), seed, episodes)  # never the episodes that chose the policy
     env, predict = load_policy(run, stage=stage, settings=settings, best=best)
     base = env.unwrapped
@@ -75,16 +76,12 @@ def _policy_rollouts(run: Path, episodes: int, seed: int, progress: bool, settin
 
 def _run_label(run: Path) -> str:
     """``method (task)`` from the run's config (``tsht (walk)``)."""
-    from mshuman.training.rundir import RunDirectory
-
     config = RunDirectory.open(run).config()
     return f"{config.method} ({config.task})"
 
 
 def check_analysis_config(cfg: AnalysisConfig) -> None:
     """One :class:`MshumanError` naming the option for a setting no analysis can use (before any rollout)."""
-    import math
-
     if cfg.dtw_window is not None and not (math.isfinite(cfg.dtw_window) and 0 < cfg.dtw_window <= 100):
         raise MshumanError(f"--dtw-window must be a band half-width in (0, 100] % of the cycle, got {cfg.dtw_window}")
     if not (math.isfinite(cfg.onoff_threshold) and 0 < cfg.onoff_threshold < 1):
@@ -142,7 +139,6 @@ def analyze(run: str | Path | None, out: str | Path, *, policy: str = "run", epi
         if settings:
             meta["task settings changed for the evaluation"] = ", ".join(settings)
     else:
-        from mshuman.models import load_model
         from mshuman.motion import default_reference
 
         loaded = loaded or load_model(floor=True)

@@ -50,9 +50,12 @@ import numpy as np
 from mshuman.analysis.config import AnalysisConfig
 from mshuman.analysis.gait import GaitEvents, detect_events, gait_metrics
 from mshuman.analysis.rollout import Layout, Rollout, kinematic_rollout
+from mshuman.envs.playback import reference_playback
 from mshuman.errors import MshumanError
 from mshuman.models.profile import SAGITTAL_JOINTS, SIDES
-from mshuman.training.evaluation import END_REASONS
+from mshuman.models.rendering import write_video
+from mshuman.training.evaluation import END_REASONS, baseline_predict, load_policy, rollout, selection_seeds, task_of
+from mshuman.training.rundir import RunDirectory
 
 SETTINGS = ("task_settings", "fall_only")
 POLICIES = ("policy", "passive", "random")
@@ -183,8 +186,6 @@ def device_rows(rollouts: list[Rollout], prosthetic_side: str = "r") -> dict:
 def check_seeds(config, seed: int, episodes: int) -> list[int]:
     """The card's reset seeds ``seed .. seed + episodes - 1``, refused with one line when any of them is one of
     the run's periodic evaluations (which picked its ``best/`` policy)."""
-    from mshuman.training.evaluation import selection_seeds
-
     if episodes < 1:
         raise MshumanError(f"--episodes must be at least 1, got {episodes}")
     if seed < 0:
@@ -202,8 +203,6 @@ def check_seeds(config, seed: int, episodes: int) -> list[int]:
 def _rollouts(env, predict, seeds: list[int], model, profile, control_dt: float, label: str, bar, frames=None,
               render_every: int = VIDEO_EVERY, muscles: bool = False):
     """(episode dict, Rollout) of one episode per seed, the bar advanced after each."""
-    from mshuman.training.evaluation import rollout
-
     out = []
     for s in seeds:
         ep = rollout(env, predict, 1, s, frames=frames, render_every=render_every, muscles=muscles)[0]
@@ -236,10 +235,6 @@ def scorecard(run: str | Path, *, episodes: int = 10, seed: int = 0, seconds: fl
     ``render_every`` control steps, muscle paths drawn when ``muscles``).
     """
     from tqdm import tqdm
-
-    from mshuman.envs.playback import reference_playback
-    from mshuman.training.evaluation import baseline_predict, load_policy, selection_seeds, task_of
-    from mshuman.training.rundir import RunDirectory
 
     if not (math.isfinite(seconds) and seconds > 0):
         raise MshumanError(f"--seconds must be a positive number of seconds, got {seconds}")
@@ -294,8 +289,6 @@ def evaluate_with_card(run: str | Path, *, episodes: int = 10, seed: int = 0, se
     """``mshuman eval``: the run's returns, lengths and tracking errors under its own task settings, the passive
     and random bodies' on the same episodes (``baselines``), and the whole :func:`scorecard` (``scorecard``);
     optionally an MP4 of the policy's task-settings episodes (``video``)."""
-    from mshuman.training.rundir import RunDirectory
-
     config = RunDirectory.open(run).config()
     frames: list | None = [] if video is not None else None
     card = scorecard(run, episodes=episodes, seed=seed, seconds=seconds, stage=stage, best=best, progress=progress,
@@ -313,16 +306,12 @@ def evaluate_with_card(run: str | Path, *, episodes: int = 10, seed: int = 0, se
            "policy_source": policy_source(run, stage, best), **summary(rows["policy"]),
            "baselines": {name: summary(rows[name]) for name in POLICIES if name != "policy"}, "scorecard": card}
     if frames is not None:
-        from mshuman.models.rendering import write_video
-
         res["video"] = str(write_video(frames, video, fps=1.0 / (rows["control_dt"] * VIDEO_EVERY)))
     return res
 
 
 def policy_source(run: str | Path, stage: str | None = None, best: bool = False) -> str:
     """Which policy of ``run`` an evaluation loads, in words, saying so when the run did not finish."""
-    from mshuman.training.rundir import RunDirectory
-
     rd = RunDirectory.open(run)
     name, path = rd.policy_file(stage, best=best)
     packed = rd.read_json("packed.json") or {}

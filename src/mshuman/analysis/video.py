@@ -22,7 +22,7 @@ from mshuman.analysis.config import VIEWS, VideoConfig
 from mshuman.analysis.rollout import Rollout
 from mshuman.errors import MshumanError
 from mshuman.models.rendering import make_renderer
-
+from mshuman.models.rendering import write_video as encode
 
 _VIEW_OFFSET = dict(zip(VIEWS, (90.0, -90.0, 180.0)))  # camera azimuth from the walking direction, deg
 
@@ -116,8 +116,6 @@ def write_video(model: mujoco.MjModel, rollout: Rollout, path: str | Path, confi
     ``act_index``: ``MjData.act`` address of each column of ``rollout.act`` (``Layout.data_act_index``).
     """
     from tqdm import tqdm
-
-    from mshuman.models.rendering import write_video as encode
 
     cfg = config or VideoConfig()
     end = rollout.time[-1] if cfg.max_seconds is None else min(rollout.time[-1], rollout.time[0] + cfg.max_seconds)

@@ -5,6 +5,7 @@ The raw ``mj_step`` rate next to the env rate is measured by :func:`mshuman.envs
 
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import dataclass
 
@@ -64,8 +65,6 @@ def physics_settings_study(loaded: LoadedModel, control_dt: float = 0.02, second
     error minus the released setting's own. Stability: finite state and no MuJoCo warning. The horizon is
     short because trajectories under random excitation diverge chaotically once the body falls.
     """
-    import copy
-
     base_dt = loaded.model.opt.timestep
     n_ctrl = int(round(seconds / control_dt))
     rng = np.random.default_rng(seed)

@@ -7,8 +7,9 @@ import platform
 
 from mshuman.bench.envs import EnvRunner, vector_scaling
 from mshuman.bench.physics import physics_settings_study
-from mshuman.envs.benchmark import compare_step_rates
 from mshuman.bench.training import recipe_training_rate, sac_training_rate, update_cost
+from mshuman.envs.benchmark import compare_step_rates
+from mshuman.models import load_model
 
 
 def machine() -> dict:
@@ -29,8 +30,6 @@ def machine() -> dict:
 def run_benchmarks(model: str | None = None, frame_skip: int = 10, seconds: float = 3.0, workers: int | None = None,
                    sac: bool = True, settings: bool = True, sac_steps: int = 300, progress=print) -> dict:
     """All six figures of the performance issue, measured in this one run."""
-    from mshuman.models import load_model
-
     loaded = load_model(model, floor=True)
     progress(f"bench: {loaded.describe()}")
     progress("bench: raw physics and env (the env's episodes replayed with mj_step alone)")

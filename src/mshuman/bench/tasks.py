@@ -21,8 +21,11 @@ from collections.abc import Callable
 
 import numpy as np
 
+from mshuman.envs import TASKS
 from mshuman.envs.playback import STANCE_HEIGHT, playback_steps, reference_playback
 from mshuman.errors import MshumanError
+from mshuman.training.config import TrainConfig
+from mshuman.training.evaluation import evaluate_baselines, task_settings
 
 
 def _stderr(message: str) -> None:
@@ -31,8 +34,6 @@ def _stderr(message: str) -> None:
 
 def task_of_key(key: str):
     """The :class:`~mshuman.envs.Task` of ``key`` (walk, exo, prosthetic), or one MshumanError naming them."""
-    from mshuman.envs import TASKS
-
     if key not in TASKS:
         raise MshumanError(f"unknown task {key!r}; choose one of {', '.join(TASKS)}")
     return TASKS[key]
@@ -93,8 +94,6 @@ def check_task(task_key: str, model: str | None = None, model_dir: str | None = 
     import gymnasium as gym
 
     import mshuman  # noqa: F401  (registers the tasks)
-    from mshuman.training.evaluation import evaluate_baselines
-
     task = task_of_key(task_key)
     if int(episodes) != episodes or episodes < 0:
         raise MshumanError(f"episodes (--episodes) must be a whole number >= 0, got {episodes}")
@@ -102,9 +101,6 @@ def check_task(task_key: str, model: str | None = None, model_dir: str | None = 
         raise MshumanError(f"cycles (--cycles) must be a positive number of reference cycles, got {cycles}")
     kwargs = {}
     if settings:
-        from mshuman.training.config import TrainConfig
-        from mshuman.training.evaluation import task_settings
-
         kwargs = task_settings(TrainConfig(task=task.key), list(settings)).env_kwargs
         task.check_settings(kwargs)
     say = progress or (lambda message: None)

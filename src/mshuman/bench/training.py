@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import tempfile
 import time
 
 import numpy as np
+
+from mshuman.bench.envs import make_walk
+from mshuman.envs.benchmark import compare_step_rates
 
 
 def _sac(env, net_arch, device: str, batch_size: int, fused: bool, buffer: int = 20_000,
@@ -67,8 +71,6 @@ def sac_training_rate(model_name: str | None, frame_skip: int = 10, net_arch=(51
     """Env steps/s of ``SAC.learn`` on Walk with the given update-to-data ratio; time split sim vs updates."""
     import gymnasium as gym
 
-    from mshuman.bench.envs import make_walk
-
     class Timed(gym.Wrapper):
         seconds = 0.0
 
@@ -124,9 +126,6 @@ def recipe_training_rate(model_name: str | None, n_envs: int = 16, n_workers: in
     layers' products (``sac.matmul_dtype``). ``single_steps``: env steps of the single env's
     measurement.
     """
-    import tempfile
-
-    from mshuman.envs.benchmark import compare_step_rates
     from mshuman.training import apply_overrides, preset, train
 
     if vec_env == "subproc":

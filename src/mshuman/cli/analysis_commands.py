@@ -9,6 +9,7 @@ import sys
 from mshuman.analysis.config import VIEWS
 from mshuman.analysis.config import AnalysisConfig as A
 from mshuman.analysis.config import VideoConfig as V
+from mshuman.analysis.run import analyze
 from mshuman.cli import add_model_options, load_from_args
 from mshuman.models.profile import SIDES
 
@@ -67,8 +68,6 @@ def register(sub) -> None:
 
 
 def cmd_analyze(args) -> int:
-    from mshuman.analysis.run import analyze
-
     loaded = load_from_args(args, floor=True) if args.policy == "reference" else None
     if args.policy == "run" and any((args.model, args.model_file, args.model_dir, args.variant)):
         print("mshuman analyze: --model/--model-file/--model-dir/--variant are ignored: a run uses the model of "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+import time
 
 from mshuman.cli import add_model_options, load_from_args, print_json
 
@@ -40,8 +41,6 @@ def cmd_export(args) -> int:
     report = export_osim(loaded, args.out, options, progress=not args.json)
     result = report.to_dict()
     if args.check:
-        import time
-
         t0 = time.perf_counter()
         osim.Model(str(report.path)).initSystem()
         result["check"] = {"initSystem": "ok", "seconds": time.perf_counter() - t0}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 from mshuman.cli import add_model_options, add_video_options, load_from_args, print_json
 
@@ -119,8 +120,6 @@ def cmd_models_list(args) -> int:
 
 
 def cmd_models_download(args) -> int:
-    from pathlib import Path
-
     from mshuman.models.download import download_ms_human_700
 
     def progress(done, total):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 
 from mshuman.cli import add_model_options, add_video_options, load_from_args, print_json
+from mshuman.errors import MshumanError
 
 
 def register(sub) -> None:
@@ -43,7 +44,6 @@ def register(sub) -> None:
 
 
 def cmd_play(args) -> int:
-    from mshuman.errors import MshumanError
     from mshuman.motion import default_reference, load_reference, parametric_gait
     from mshuman.motion.kinematics import body_frame
     from mshuman.motion.play import PlayOptions, play
@@ -80,8 +80,6 @@ def cmd_play(args) -> int:
 
 
 def _frame_slice(text: str | None):
-    from mshuman.errors import MshumanError
-
     if not text:
         return slice(None)
     try:

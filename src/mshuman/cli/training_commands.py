@@ -6,10 +6,16 @@ import json
 import sys
 
 from mshuman.actions.latent import LATENT_KINDS
+from mshuman.analysis.comparison import compare_grid, write_comparison
+from mshuman.analysis.demo import print_summary, run_demo
+from mshuman.analysis.scorecard import evaluate_with_card, format_card
 from mshuman.cli import add_model_options, print_json
 from mshuman.envs import TASKS
-from mshuman.training.config import PRESETS
+from mshuman.errors import Interrupted, MshumanError
+from mshuman.training.branch import branch_run
+from mshuman.training.config import PRESETS, parse_assignments
 from mshuman.training.methods import METHODS
+from mshuman.training.rundir import pack_policy
 
 
 def register(sub) -> None:
@@ -136,8 +142,6 @@ def register(sub) -> None:
 
 def parse_duration(text: str, what: str) -> float:
     """Seconds of a duration written ``3600``, ``3600s``, ``90m`` or ``2.5h``."""
-    from mshuman.errors import MshumanError
-
     t = str(text).strip().lower()
     scale = {"s": 1.0, "m": 60.0, "h": 3600.0}.get(t[-1:])
     try:
@@ -153,9 +157,6 @@ def _overrides(args) -> dict:
     """The run settings the command line gives, typed: its own options (``--seed 3``: ``{"seed": 3}``) and the
     ``--set KEY=VALUE`` items, parsed once. An option and a ``--set`` that name one setting with two values
     are refused."""
-    from mshuman.errors import MshumanError
-    from mshuman.training.config import parse_assignments
-
     explicit = parse_assignments(list(args.set))
     options = {}
     for opt, key in (("collect_steps", "collect_steps"), ("train_steps", "train_steps"),
@@ -186,10 +187,7 @@ def _overrides(args) -> dict:
 
 
 def cmd_train(args) -> int:
-    from mshuman.errors import MshumanError
     from mshuman.training import apply_overrides, preset, resume, train
-
-    from mshuman.errors import Interrupted
 
     limit = parse_duration(args.time_limit, "--time-limit") if args.time_limit is not None else None
     run = args.resume or args.out
@@ -233,8 +231,6 @@ def cmd_train(args) -> int:
 
 
 def cmd_eval(args) -> int:
-    from mshuman.analysis.scorecard import evaluate_with_card, format_card
-
     res = evaluate_with_card(args.run, episodes=args.episodes, seed=args.seed, seconds=args.seconds,
                              stage=args.stage, best=args.best, video=args.video, muscles=args.muscles,
                              progress=not args.no_progress)
@@ -257,8 +253,6 @@ def cmd_eval(args) -> int:
 
 
 def cmd_pack(args) -> int:
-    from mshuman.training.rundir import pack_policy
-
     out = pack_policy(args.run, args.out, stage=args.stage, best=args.best, actor_only=args.actor_only)
     size = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
     print(f"packed the policy of {args.run} into {out} ({size / 1e6:.1f} MB)")
@@ -266,17 +260,12 @@ def cmd_pack(args) -> int:
 
 
 def cmd_branch(args) -> int:
-    from mshuman.training.branch import branch_run
-
     out = branch_run(args.run, args.out, list(args.set))
     print(f"{out}: {args.run}'s first stage, ready for its second; continue with: mshuman train --resume {out}")
     return 0
 
 
 def cmd_compare(args) -> int:
-    from mshuman.analysis.comparison import compare_grid, write_comparison
-    from mshuman.errors import MshumanError
-
     if args.runs:
         result = write_comparison(args.runs, args.out, card_episodes=args.card_episodes)
         if args.json:
@@ -327,8 +316,6 @@ def cmd_compare(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    from mshuman.analysis.demo import print_summary, run_demo
-
     try:
         summary = run_demo(args.out, model=args.model, model_dir=args.model_dir, model_file=args.model_file,
                            overrides=args.set, progress=not args.no_progress)

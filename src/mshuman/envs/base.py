@@ -32,13 +32,14 @@ import numpy as np
 
 from mshuman.envs.assist import RootHarness
 from mshuman.envs.config import WalkConfig, make_config
-from mshuman.envs.observation import ObservationNormaliser
 from mshuman.envs.kernels import clip_excitation, joint_max, pack_step, step_readout, summary, tracking_sums
+from mshuman.envs.observation import ObservationNormaliser
 from mshuman.envs.task_core import TrackingLayout, error_dict, index_array
 from mshuman.errors import MshumanError
 from mshuman.models.loading import LoadedModel, compile_spec, load_model
 from mshuman.models.muscle import MuscleParams
 from mshuman.models.profile import Profile, muscle_ids, sagittal_joint_names
+from mshuman.models.rendering import Recorder
 from mshuman.models.tree import arm_bodies, joint_couplings
 
 _FREE, _BALL = int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL)
@@ -628,8 +629,6 @@ class MuscleEnv(gym.Env):
         if self.render_mode != "rgb_array":
             return None
         if self._recorder is None:
-            from mshuman.models.rendering import Recorder
-
             self._recorder = Recorder(self.model)
         return self._recorder.frame(self.data)
 

@@ -11,6 +11,7 @@ from mshuman.envs.base import MuscleEnv
 from mshuman.envs.config import ExoWalkConfig
 from mshuman.envs.rewards import exo_reward
 from mshuman.errors import MshumanError
+from mshuman.models import exo
 
 
 def _joint_kind(name: str) -> str:
@@ -78,8 +79,6 @@ class ExoWalkEnv(MuscleEnv):
     reward_term_names: ClassVar[tuple[str, ...]] = ("upper_limb_tracking", "interaction_force")
 
     def _setup_task(self) -> None:
-        from mshuman.models import exo
-
         m = self.model
         self._exo = exo
         idx = exo.exo_indices(m, self.profile)

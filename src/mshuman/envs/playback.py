@@ -30,6 +30,7 @@ import mujoco
 import numpy as np
 
 from mshuman.errors import MshumanError
+from mshuman.models import exo, prosthesis
 
 STANCE_HEIGHT = 0.01  # m: a foot (or the crutch tip) whose lowest point is this close to the floor touches it
 _STATE = int(mujoco.mjtState.mjSTATE_INTEGRATION) | int(mujoco.mjtState.mjSTATE_WARMSTART)
@@ -38,8 +39,6 @@ _STATE = int(mujoco.mjtState.mjSTATE_INTEGRATION) | int(mujoco.mjtState.mjSTATE_
 def follower_joints(env) -> list[str]:
     """Joints the playback leaves to the physics: the exoskeleton's (ExoWalk) and the passive prosthetic
     ankle (ProstheticWalk); every other joint is the human's and follows the reference."""
-    from mshuman.models import exo, prosthesis
-
     m = env.model
     names = list(getattr(env, "exo_joint_names", [])) or [n for n in exo.EXO_JOINTS
                                                             if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) >= 0]
@@ -82,7 +81,6 @@ def reference_playback(env, cycles: float = 1.0, start_phase: float = 0.0) -> di
     prosthesis ``crutch_tip_height`` and ``prosthetic_foot_height`` m above the floor) and ``deepest``, the
     geom pair of the deepest contact.
     """
-    from mshuman.models import prosthesis
     from mshuman.motion.kinematics import lowest_points
 
     if not (math.isfinite(cycles) and cycles > 0):

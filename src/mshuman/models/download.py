@@ -19,6 +19,7 @@ from pathlib import Path, PurePosixPath
 from mshuman import paths
 from mshuman.errors import MshumanError
 from mshuman.io import atomic_path
+from mshuman.models.registry import ms_human_cache_dir
 
 MS_HUMAN_700_URL = "https://github.com/LNSGroup/MS-Human-700/archive/refs/heads/main.tar.gz"
 WALKING_GAIT_URL = "https://raw.githubusercontent.com/LNSGroup/msgym/main/msgym/motion_data/walking_gait.npz"
@@ -165,8 +166,6 @@ def _relative(name: str, root: PurePosixPath) -> PurePosixPath | None:
 def download_ms_human_700(url: str | None = None, motion_url: str | None = None, dest: Path | None = None,
                           with_motion: bool = True, progress=None) -> dict:
     """Download and install MS-Human-700 (and the msgym walking cycle) into the cache; return the paths."""
-    from mshuman.models.registry import ms_human_cache_dir
-
     dest = dest or ms_human_cache_dir()
     check_destination(dest)  # before the download, not after it
     url = url or MS_HUMAN_700_URL

@@ -13,6 +13,7 @@ from pathlib import Path
 import mujoco
 
 from mshuman.errors import MshumanError
+from mshuman.models import variants
 from mshuman.models.profile import Profile, derive_profile, packaged_profile
 from mshuman.models.registry import ModelSource, resolve
 
@@ -128,8 +129,6 @@ def load_model(
         profile = profile_for(source, base_model)
         _PROFILES[key] = copy.deepcopy(profile)
     if floor or variant:
-        from mshuman.models import variants
-
         if floor:
             variants.add_floor(spec)
         if variant:

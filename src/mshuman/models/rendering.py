@@ -12,6 +12,7 @@ import mujoco
 import numpy as np
 
 from mshuman.errors import MshumanError
+from mshuman.io import atomic_path
 
 
 def facing_direction(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
@@ -112,8 +113,6 @@ def save_png(image: np.ndarray, path: str | Path) -> Path:
 def write_video(frames, path: str | Path, fps: float = 30.0) -> Path:
     """Write RGB frames to an MP4 (H.264 through imageio-ffmpeg)."""
     import imageio
-
-    from mshuman.io import atomic_path
 
     path = Path(path)
     with atomic_path(path, parents=True) as tmp:

@@ -10,6 +10,7 @@ import numpy as np
 
 from mshuman.errors import MshumanError
 from mshuman.models.loading import LoadedModel
+from mshuman.models.rendering import Recorder, write_video
 
 
 def reset_to_initial(model: mujoco.MjModel, data: mujoco.MjData) -> None:
@@ -66,8 +67,6 @@ def simulate(loaded: LoadedModel, seconds: float = 2.0, controls: str = "zero", 
     recorder = frames = None
     every = max(1, int(round(1.0 / (fps * m.opt.timestep))))
     if video:
-        from mshuman.models.rendering import Recorder
-
         recorder, frames = Recorder(m, width=size[0], height=size[1], muscles=muscles, fast=True), []
     wall = 0.0
     diverged_at = None
@@ -104,8 +103,6 @@ def simulate(loaded: LoadedModel, seconds: float = 2.0, controls: str = "zero", 
         "pelvis_height_m": float(d.xpos[max(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "pelvis"), 1)][2]),
     }
     if recorder is not None:
-        from mshuman.models.rendering import write_video
-
         result["video"] = str(write_video(frames, video, fps=1.0 / (every * m.opt.timestep)))
         recorder.close()
     return result

@@ -27,6 +27,7 @@ from mshuman.errors import MshumanError
 from mshuman.motion.kinematics import QposCouplings, body_frame, lowest_foot_points
 from mshuman.motion.markers import MarkerData, MarkerSet, marker_set_for
 from mshuman.motion.reference import ModelReference, Reference
+from mshuman.motion.retarget import pelvis_poses, root_joint_ids
 
 
 @dataclass
@@ -125,8 +126,6 @@ class MarkerIK:
         self._lim_col = np.array([col[dof_of[a]] for a, _ in lim], dtype=int)
         self._lim_lo = np.array([r[0] for _, r in lim])
         self._lim_hi = np.array([r[1] for _, r in lim])
-        from mshuman.motion.retarget import root_joint_ids
-
         root = root_joint_ids(m, self.loaded.profile)
         root_v = []
         for j in root:
@@ -276,8 +275,6 @@ class MarkerIK:
 
     def _reference(self, qpos: np.ndarray, framerate: float, source: str, rms: np.ndarray,
                    missing: list[str]) -> Reference:
-        from mshuman.motion.retarget import pelvis_poses
-
         m = self.model
         frame = body_frame(m, self.loaded.profile)
         coords, linear = {}, []

@@ -25,6 +25,7 @@ import numpy as np
 from mshuman.errors import MshumanError
 from mshuman.models import tree
 from mshuman.models.geometry import geom_extent
+from mshuman.models.rendering import facing_direction
 
 _HINGE, _SLIDE = int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)
 _FREE, _BALL = int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL)
@@ -197,8 +198,6 @@ class BodyFrame:
 
 def body_frame(model: mujoco.MjModel, profile=None) -> BodyFrame:
     """Measure :class:`BodyFrame` of ``model`` (with its ``profile``'s key bodies and foot geoms if given)."""
-    from mshuman.models.rendering import facing_direction
-
     pelvis_name = profile.key_bodies.get("pelvis", "pelvis") if profile is not None else "pelvis"
     pelvis = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, pelvis_name)
     if pelvis < 0:

@@ -22,6 +22,7 @@ import mujoco
 import numpy as np
 
 from mshuman.errors import MshumanError
+from mshuman.models.rendering import Recorder, write_video
 from mshuman.motion.kinematics import body_frame, lowest_points
 from mshuman.motion.reference import ModelReference
 
@@ -102,8 +103,6 @@ def play(loaded, reference: ModelReference, options: PlayOptions | None = None, 
 
     recorder, frames, next_video_t = None, [], 0.0
     if video is not None:
-        from mshuman.models.rendering import Recorder
-
         recorder = Recorder(m, width=opt.width, height=opt.height, side_angle=90.0, muscles=opt.muscles, fast=True)
     depth = np.zeros(n)
     low = {s: np.zeros(n) for s in feet}
@@ -167,7 +166,5 @@ def play(loaded, reference: ModelReference, options: PlayOptions | None = None, 
         pelvis_speed=float((pelvis[-1, 0] - pelvis[0, 0]) / (times[-1] - times[0])),
     )
     if video is not None:
-        from mshuman.models.rendering import write_video
-
         report.video = str(write_video(frames, video, fps=opt.video_fps))
     return report

@@ -34,8 +34,12 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from mshuman import paths
 from mshuman.errors import MshumanError
 from mshuman.io import read_npz as read_arrays
+from mshuman.models.loading import compile_spec, load_spec, profile_for
+from mshuman.models.registry import ModelSource, resolve
+from mshuman.motion import ik
 from mshuman.motion.kinematics import body_frame
 from mshuman.motion.markers import MarkerData
 from mshuman.motion.reference import SCALAR_JOINT_TYPES, Reference
@@ -433,8 +437,6 @@ def load_reference(path: str | Path, loaded=None, *, units: str | None = None, c
     if suffix in (".trc", ".c3d"):
         if loaded is None:
             raise MshumanError(f"{path}: marker files need a model to solve inverse kinematics on")
-        from mshuman.motion import ik
-
         markers = read_markers(path, units=None)
         result = ik.solve(loaded, markers, marker_set=marker_set, progress=progress)
         ref = result.reference
@@ -488,9 +490,6 @@ def is_ms_human(loaded) -> bool:
 
 @lru_cache(maxsize=4)
 def _cycle_for(cycle_path: str, model_path: str) -> Reference:
-    from mshuman.models.loading import compile_spec, load_spec, profile_for
-    from mshuman.models.registry import ModelSource
-
     spec = load_spec(model_path)
     model = compile_spec(spec, model_path)
     profile = profile_for(ModelSource("ms-human-700", Path(model_path), "motion"), model)
@@ -504,9 +503,6 @@ def shared_cycle(loaded=None, path: str | Path | None = None) -> Reference | Non
     (next to ``loaded``'s file when ``loaded`` is an MS-Human-700-family model, else the one the registry
     finds). Loaded once per process.
     """
-    from mshuman import paths
-    from mshuman.models.registry import resolve
-
     path = Path(path) if path else paths.find_motion_file(WALKING_CYCLE)
     if path is None:
         return None

@@ -24,6 +24,8 @@ from stable_baselines3 import SAC
 
 from mshuman.errors import MshumanError
 from mshuman.training.device import DeviceReplayBuffer, DeviceRollouts, tensor_observations
+from mshuman.training.policies import MlpPolicy
+from mshuman.training.sac import learning_rate
 
 
 class Timed:
@@ -162,9 +164,6 @@ def _build_sac(config, vec, budget: int, seed: int, critic_excitations: int = 0)
     """SAC with the run's hyper-parameters (``config.sac``; the update schedule from the per-env-step ratio);
     ``critic_excitations`` > 0: critics over that many muscle excitations (:class:`~mshuman.training.policies.
     ExcitationCritic`; the caller attaches the representation)."""
-    from mshuman.training.policies import MlpPolicy
-    from mshuman.training.sac import learning_rate
-
     s = config.sac
     train_freq, gradient_steps = config.update_schedule()
     device_buffer = tensor_observations(vec)  # the warp backend's transitions: a replay buffer on SAC's device

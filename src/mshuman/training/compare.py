@@ -17,9 +17,12 @@ file system that every node shares (docs/training.md, "Running the grid on a Ray
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import shutil
+import signal
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator
@@ -27,10 +30,12 @@ from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 from pathlib import Path
 
-from mshuman.io import write_json_atomic
 from mshuman.errors import MshumanError
+from mshuman.io import write_json_atomic
+from mshuman.training.branch import branch_config, branch_run
 from mshuman.training.config import TASKS, TrainConfig, apply_overrides, preset
 from mshuman.training.methods import METHODS
+from mshuman.training.rundir import RunDirectory
 
 
 def grid_configs(tasks: list[str], methods: list[str], seeds: list[int], preset_name: str = "quick",
@@ -107,8 +112,6 @@ def _worker(config_dict: dict, run_dir: str, deadline: float | None = None) -> d
     never raises."""
     from mshuman.training.runner import resume, train
 
-    import signal
-
     t = time.perf_counter()
     limit = None if deadline is None else deadline - time.time()
     if limit is not None and limit <= 0:
@@ -139,8 +142,6 @@ def _worker(config_dict: dict, run_dir: str, deadline: float | None = None) -> d
 def _ignore_interrupts() -> None:
     """A pool process's initializer: SIGINT ignored while it waits for a run (no traceback from an idle one);
     :func:`_worker` takes it while a run trains."""
-    import signal
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
@@ -152,9 +153,6 @@ FIRST_STAGE_TWINS = {"sar-ours": "tsht"}
 def _branch_from_twin(config: TrainConfig, run_dir: Path) -> bool:
     """Start ``run_dir`` as a branch of its twin run in the same grid (:data:`FIRST_STAGE_TWINS`) when the twin's
     first stage is finished and its settings are this run's but for the method; True when it did."""
-    from mshuman.training.branch import branch_config, branch_run
-    from mshuman.training.rundir import RunDirectory
-
     twin_method = FIRST_STAGE_TWINS.get(config.method)
     if twin_method is None:
         return False
@@ -281,8 +279,6 @@ def _process_results(todo: list, jobs: int, deadline: float | None = None) -> It
     On Ctrl-C or SIGTERM no further run starts, and the running ones stop at their checkpoints: a Ctrl-C in
     the terminal reaches them itself (the whole foreground process group gets it); a signal to this process
     alone (``kill``, a scheduler) is passed on to them as SIGINT, once."""
-    import signal
-
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"), initializer=_ignore_interrupts)
     futures = {}
     with _sigterm_interrupts():
@@ -325,9 +321,6 @@ def _terminal_interrupted_group() -> bool:
 @contextlib.contextmanager
 def _sigterm_interrupts():
     """SIGTERM raises KeyboardInterrupt in the main thread inside the block (as Ctrl-C does)."""
-    import signal
-    import threading
-
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -391,8 +384,6 @@ def _ray_results(ray, todo: list, requests: dict[str, dict], deadline: float | N
 
 
 def _complete(metrics_file: Path) -> bool:
-    import json
-
     try:
         return bool(json.loads(metrics_file.read_text()).get("complete"))
     except (OSError, ValueError):

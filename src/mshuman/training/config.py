@@ -53,10 +53,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mshuman.actions.base import EXCITATION_MAPPINGS
+from mshuman.actions.latent import LATENT_KINDS
+from mshuman.cores import usable_cores
 from mshuman.envs import TASKS
 from mshuman.envs.config import MAX_TRACKING_RMS
 from mshuman.errors import MshumanError
+from mshuman.io import read_json, write_json_atomic
 from mshuman.settings import AT_LEAST_ONE, FRACTION, NON_NEGATIVE, POSITIVE, check_fields
+from mshuman.training.handover import HANDOVER_CRITICS, HANDOVER_MODES
+from mshuman.training.methods import METHODS
 
 PRESETS = ("paper", "quick", "cpu-table", "legacy")
 VEC_ENVS = ("dummy", "subproc", "workers", "warp")  # how the training envs run (mshuman.training.envs.RunEnvs)
@@ -201,8 +207,6 @@ class TrainConfig:
         :class:`mshuman.cores.Cores`, or per usable core when None; at most ``n_envs``) for ``vec_env =
         workers``, ``n_envs`` for ``subproc``, none (0) for the in-process ``dummy`` and ``warp``."""
         if self.vec_env == "workers":
-            from mshuman.cores import usable_cores
-
             return int(self.n_workers) or max(1, min(int(self.n_envs), cores.free if cores else usable_cores()))
         return int(self.n_envs) if self.vec_env == "subproc" and self.n_envs > 1 else 0
 
@@ -211,8 +215,6 @@ class TrainConfig:
         usable core when None), None to keep the process's (``torch_threads``)."""
         if self.update_threads is None:
             return None
-        from mshuman.cores import usable_cores
-
         return int(self.update_threads) or (cores.free if cores else usable_cores())
 
     def update_schedule(self) -> tuple[int, int]:
@@ -252,14 +254,10 @@ class TrainConfig:
         return _from_dict(cls, d, source)
 
     def save(self, path: str | Path) -> Path:
-        from mshuman.io import write_json_atomic
-
         return write_json_atomic(path, self.to_dict())
 
     @classmethod
     def load(cls, path: str | Path) -> TrainConfig:
-        from mshuman.io import read_json
-
         path = Path(path)
         hint = "restore config.json from a copy of the run"
         config = cls.from_dict(read_json(path, dict, hint=hint), source=str(path))
@@ -270,9 +268,6 @@ class TrainConfig:
 
     def validate(self) -> TrainConfig:
         """Raise :class:`MshumanError` for values no run can use (types and ranges first: :data:`BOUNDS`)."""
-        from mshuman.actions.latent import LATENT_KINDS
-        from mshuman.training.methods import METHODS
-
         check_fields(self, BOUNDS)
         if self.env_id is None and self.task not in TASKS:
             raise MshumanError(f"unknown task {self.task!r}; choose one of {', '.join(TASKS)}")
@@ -293,8 +288,6 @@ class TrainConfig:
         if self.method in ("sar", "sar-ours") and self.latent.kind != "pca-ica":
             raise MshumanError(f"method {self.method} uses SAR's pca-ica latent; --latent {self.latent.kind} applies "
                                "to tsht only")
-        from mshuman.training.handover import HANDOVER_CRITICS, HANDOVER_MODES
-
         if self.handover.mode not in HANDOVER_MODES:
             raise MshumanError(f"handover.mode must be one of {', '.join(HANDOVER_MODES)}, got {self.handover.mode!r}")
         if self.handover.critic not in HANDOVER_CRITICS:
@@ -331,8 +324,6 @@ class TrainConfig:
         from mshuman.training.policies import check_matmul_dtype
 
         check_matmul_dtype(self.sac.matmul_dtype)
-        from mshuman.actions.base import EXCITATION_MAPPINGS
-
         if self.action_mapping not in EXCITATION_MAPPINGS:
             raise MshumanError(f"action_mapping must be one of {', '.join(EXCITATION_MAPPINGS)}, got "
                                f"{self.action_mapping!r}")

@@ -10,6 +10,8 @@ report how its wall time splits between simulation and SAC updates.
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
 import time
 from functools import partial
@@ -17,6 +19,7 @@ from pathlib import Path
 
 import gymnasium as gym
 
+from mshuman.actions import load_representation
 from mshuman.errors import MshumanError
 
 
@@ -40,8 +43,6 @@ _POOL: dict[str, list[gym.Env]] = {}
 
 
 def _pool_key(config) -> str:
-    import json
-
     return json.dumps([config.gym_id, config.make_kwargs()], sort_keys=True, default=str)
 
 
@@ -77,8 +78,6 @@ def release_build_memory(task: gym.Env, trim: bool = True) -> None:
     (:func:`mshuman.training.workers.trim_heap`). On the legs model this takes a worker from 820 to about 600 MB
     (measured). A worker process of many envs trims once, after building them all (each trim walks the whole
     heap: per env it made 64 full-body envs take 0.15 s more each, measured)."""
-    import dataclasses
-
     from mshuman.training.workers import trim_heap
 
     base = task.unwrapped
@@ -97,7 +96,6 @@ def _stage_env(config_dict: dict, rep_dir: str, monitor_file: str | None, base: 
     after all its envs)."""
     from stable_baselines3.common.monitor import Monitor
 
-    from mshuman.actions import load_representation
     from mshuman.training.config import TrainConfig
 
     if base is None:
@@ -186,7 +184,6 @@ class RunEnvs:
         if cfg.vec_env == "warp":
             from stable_baselines3.common.vec_env import VecMonitor
 
-            from mshuman.actions import load_representation
             from mshuman.envs.batched import SB3WarpVecEnv
 
             batched = self.warp_env()
@@ -194,9 +191,7 @@ class RunEnvs:
             self._vec = VecMonitor(SB3WarpVecEnv(batched, rep, tensors=cfg.device_transitions),
                                    filename=str(monitor_dir / f"warp.session{session}"))
         elif cfg.vec_env == "workers":
-            from mshuman.training.workers import WorkerVecEnv
-
-            from mshuman.training.workers import SPIN_S
+            from mshuman.training.workers import SPIN_S, WorkerVecEnv
 
             workers = cfg.worker_count(self.cores)
             check_worker_memory(workers, envs=cfg.n_envs)

@@ -19,7 +19,14 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
+from mshuman.actions import load_representation
+from mshuman.actions.base import ActionRepresentation
 from mshuman.errors import MshumanError
+from mshuman.models.prosthesis import CRUTCH_TIP
+from mshuman.models.rendering import Recorder
+from mshuman.training.config import apply_overrides
+from mshuman.training.envs import make_task
+from mshuman.training.rundir import RunDirectory
 
 Predict = Callable[[np.ndarray], np.ndarray]
 
@@ -47,8 +54,6 @@ class _Probe:
                     self.side_of_geom[gid] = k
         self.is_floor = (m.geom_type == mujoco.mjtGeom.mjGEOM_PLANE) & (m.geom_bodyid == 0)
         self._wrench = np.zeros(6)
-        from mshuman.models.prosthesis import CRUTCH_TIP
-
         self.crutch_tip = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, CRUTCH_TIP)  # -1: no crutch
 
     def excitation(self, data: mujoco.MjData) -> np.ndarray:
@@ -271,8 +276,6 @@ def video_recorder(model: mujoco.MjModel, width: int = 480, height: int = 360, m
     tendon paths are not drawn, and shadows and reflections are off. On machines without a GPU (EGL falls back
     to software rendering) MS-Human-700 then takes about 0.1 s per 480 x 360 frame, against about 5 s with its
     700 tendon paths drawn (measured)."""
-    from mshuman.models.rendering import Recorder
-
     rec = Recorder(model, width=width, height=height)
     rec.option.flags[mujoco.mjtVisFlag.mjVIS_TENDON] = bool(muscles)
     scene = rec.renderer.scene
@@ -394,10 +397,6 @@ def load_policy(run_dir: str | Path, stage: str | None = None, device: str = "cp
 
     Returns ``(env, predict)``; ``env.unwrapped`` is the task, ``env`` the representation wrapper.
     """
-    from mshuman.actions import load_representation
-    from mshuman.training.envs import make_task
-    from mshuman.training.rundir import RunDirectory
-
     run = RunDirectory.open(run_dir)
     name, model_path = run.policy_file(stage, best=best)
     config = run.config()
@@ -428,15 +427,11 @@ def load_policy(run_dir: str | Path, stage: str | None = None, device: str = "cp
 def task_settings(config, items: list[str]):
     """``config`` (a ``TrainConfig``) with ``KEY=VALUE`` task settings applied to its ``env_kwargs`` the way
     ``train --set env_kwargs.KEY=VALUE`` does (dotted keys reach nested settings, values parsed as JSON)."""
-    from mshuman.training.config import apply_overrides
-
     return apply_overrides(config, [f"env_kwargs.{item}" for item in items])
 
 
 def task_of(env: gym.Env) -> gym.Env:
     """The task inside a representation wrapper (the env the representation was built around)."""
-    from mshuman.actions.base import ActionRepresentation
-
     while isinstance(env, ActionRepresentation):
         env = env.env
     return env

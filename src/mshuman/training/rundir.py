@@ -30,14 +30,18 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
+import io as _io
+import math
 import os
 import shutil
 import sys
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from mshuman.errors import MshumanError
 from mshuman.io import DAMAGED_HINT, atomic_path, read_json, write_json_atomic, write_text_atomic
+from mshuman.training.methods import METHODS
 from mshuman.training.replay import ReplayStore
 
 TIMER_KEYS = ("simulation", "updates", "evaluation", "checkpoints", "recording", "latent_fit")  # progress.json timers
@@ -272,8 +276,6 @@ class RunDirectory:
         """(stage, model file) of the policy to load: the stage's final model, else its latest checkpoint (with
         ``best``: the stage's best-evaluated policy); with ``stage`` None, the last stage of the method that has
         one."""
-        from mshuman.training.methods import METHODS
-
         config = self.config()
         names = [s.name for s in METHODS[config.method].stages]
         if stage is not None and stage not in names:
@@ -370,9 +372,6 @@ def actor_only_model(src: Path, dst: Path) -> Path:
     """A copy of the SB3 SAC file ``src`` whose critic, critic target and optimizer moments are zeros, written
     compressed to ``dst``: SB3 still loads it (every parameter is there) and ``predict`` is unchanged (only the
     actor acts), but the values a training step needs are gone."""
-    import io as _io
-    import zipfile
-
     import torch
 
     def zeroed(obj):
@@ -415,8 +414,6 @@ def save_model_atomic(model, path: Path) -> Path:
 def verify_checkpoint(d: Path) -> None:
     """Read a checkpoint back: ``model.zip`` passes the zip's CRC check, ``state.json`` parses, the saved
     observation statistics (if any) are there; else :class:`MshumanError` (the caller keeps the previous one)."""
-    import zipfile
-
     try:
         with zipfile.ZipFile(d / "model.zip") as z:
             bad = z.testzip()
@@ -479,8 +476,6 @@ SCHEMAS: dict[str, tuple[dict[str, str], dict[str, str]]] = {  # file name -> (r
 
 
 def _kind_ok(value, kind: str) -> bool:
-    import math
-
     if kind.endswith("?"):
         if value is None:
             return True

@@ -43,13 +43,12 @@ from mshuman.errors import Interrupted, MshumanError
 from mshuman.io import check_free_space, read_json, read_npz, save_npz_atomic
 from mshuman.training.algorithms import algorithm
 from mshuman.training.config import TrainConfig
-from mshuman.training.envs import RunEnvs, StepTimer
+from mshuman.training.envs import RunEnvs, StepTimer, acquire_task, release_task
+from mshuman.training.evaluation import evaluate_baselines, evaluate_episodes, evaluation_seed, record_activations
 from mshuman.training.handover import carry_critic, hand_over
 from mshuman.training.methods import METHODS, Stage, stage_budget
 from mshuman.training.policies import attach_excitation_map, matmul_dtype_warning
-from mshuman.training.evaluation import evaluate_baselines, evaluate_episodes, evaluation_seed, record_activations
 from mshuman.training.rundir import TIMER_KEYS, RunDirectory, RunProgress, read_run_file
-from mshuman.training.workers import WorkerFailed
 from mshuman.training.sac import (
     NORMALIZER_FILE,
     CheckpointCallback,
@@ -57,13 +56,14 @@ from mshuman.training.sac import (
     ProgressCallback,
     StopCallback,
     load_normalizer,
-    restore_sampling_state,
-    save_sampling_state,
     next_multiple,
+    restore_sampling_state,
     save_normalizer,
+    save_sampling_state,
     warm_start,
     wrap_normalizer,
 )
+from mshuman.training.workers import WorkerFailed
 
 RECORD_SEED = 200_000
 
@@ -208,8 +208,6 @@ def _check_disk(config: TrainConfig, path: Path | str, what: str) -> None:
     """Build the run's task (a bad model or reference fails here) and check that ``path``'s disk is writable
     and holds one checkpoint at most as large as the task's full observation and muscle count make it (a
     stage in a smaller action space needs less): the algorithm's ``checkpoint_bytes``."""
-    from mshuman.training.envs import acquire_task, release_task
-
     task = acquire_task(config)
     release_task(config, task)
     need = algorithm(config.algo).checkpoint_bytes(config, int(task.observation_space.shape[0]),

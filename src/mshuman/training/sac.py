@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import pickle
+import random
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -19,6 +20,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from mshuman.errors import MshumanError
 from mshuman.io import atomic_path
+from mshuman.training.device import DeviceVecNormalize, tensor_observations
 
 NORMALIZER_FILE = "vecnormalize.pkl"  # beside every model.zip of a run with normalize_obs (SB3 VecNormalize.save)
 
@@ -39,8 +41,6 @@ def wrap_normalizer(vec, config, saved_dir: Path | None = None):
     if not config.normalize_obs:
         return vec
     from stable_baselines3.common.vec_env import VecNormalize
-
-    from mshuman.training.device import DeviceVecNormalize, tensor_observations
 
     cls = DeviceVecNormalize if tensor_observations(vec) else VecNormalize  # tensors: the same formulas on the device
     if saved_dir is not None and not (saved_dir / NORMALIZER_FILE).is_file():
@@ -279,8 +279,6 @@ def save_sampling_state(model, vec, directory: Path) -> None:
     """What the next env steps and updates draw on, besides the model and the replay buffer: torch's, NumPy's
     and Python's generators (SAC's sampling, SB3's replay sampling), the action space's (random actions before
     ``learning_starts``) and every training env's :meth:`~mshuman.envs.base.MuscleEnv.get_state`."""
-    import random
-
     import numpy as np
     import torch
 
@@ -299,8 +297,6 @@ def restore_sampling_state(model, vec, directory: Path) -> None:
     """Put the generators and the training envs back as :func:`save_sampling_state` left them; the model's
     ``_last_obs`` (saved in its zip) is the observation of those env states. A checkpoint without the file is
     refused: without it a resume would not continue the interrupted run exactly."""
-    import random
-
     import numpy as np
     import torch
 

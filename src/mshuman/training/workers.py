@@ -30,8 +30,12 @@ workers that cannot answer. A worker whose main process is gone exits quietly.
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import gc
 import multiprocessing as mp
 import multiprocessing.util as mp_util
+import signal
+import threading
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -89,9 +93,6 @@ def _wait(remote, spin_s: float) -> None:
 def trim_heap() -> None:
     """Hand back to the system the memory that building envs left behind: Python's cycle collector, then glibc's
     ``malloc_trim`` where there is one (elsewhere the memory is freed, only not returned)."""
-    import ctypes
-    import gc
-
     gc.collect()
     try:
         ctypes.CDLL("libc.so.6").malloc_trim(0)
@@ -109,8 +110,6 @@ def _end_workers(processes: list) -> None:
 
 def _worker(remote, parent_remote, env_fns: CloudpickleWrapper, spin_s: float = SPIN_S) -> None:
     """The loop of one worker process: its envs, then commands until ``close``."""
-    import signal
-
     from stable_baselines3.common.env_util import is_wrapped
 
     for s in (signal.SIGINT, signal.SIGTERM):  # the main process's: it stops at a checkpoint, then closes the workers
@@ -345,9 +344,6 @@ def interrupts_ignored():
     disposition (POSIX keeps it across exec), so a Ctrl-C that reaches the whole process group while the worker
     is still importing does not print its traceback; the main process stops the run and then ends the workers.
     Outside the main thread (where Python cannot set handlers) nothing changes."""
-    import signal
-    import threading
-
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -360,8 +356,6 @@ def interrupts_ignored():
 
 
 def _signal_name(number: int) -> str:
-    import signal
-
     try:
         return signal.Signals(number).name
     except ValueError:
