@@ -109,14 +109,27 @@ def test_table_json_cells_carry_returns_stage_bests_and_card_figures(tmp_path):
     cards = {runs[0].path: {"fall_only": {"policy": {"upright_s_mean": 8.0, "gait_cycles_mean": 5.0},
                                           "passive": {"upright_s_mean": 0.3, "gait_cycles_mean": 0.0},
                                           "random": {"upright_s_mean": 1.1, "gait_cycles_mean": 0.0}},
+                             "task_settings": {"policy": {"returns": [9.0, 7.0]}, "passive": {"returns": [29.0]},
+                                               "random": {"returns": [0.5, 1.5]}},
                              "card_key": {"episodes": 10, "seed": 7, "seconds": 20.0}}}
-    cells = table_json(runs, cards)["cells"]["walk"]
+    table = table_json(runs, cards)
+    cells = table["cells"]["walk"]
     tsht = cells["tsht"]
     assert tsht["returns"] == [12.0, 6.0] and tsht["mean"] == 9.0 and tsht["sd"] == 3.0 and tsht["seeds"] == [0, 1]
     assert tsht["stage_best"] == [{"collect": 5.0, "train": 12.0}, {"collect": 6.0, "train": 4.0}]
     assert tsht["upright_s"] == 8.0 and tsht["upright_s_per_seed"] == [8.0, None]  # seed 1 has no card
     assert cells["passive"]["returns"] == [30.5] and cells["passive"]["upright_s"] == 0.3
     assert cells["random"]["gait_cycles"] == 0.0
+    # the fresh episodes' returns (the card's task-settings part) beside the selecting ones
+    assert tsht["fresh_returns"] == [8.0, None] and tsht["fresh_mean"] == 8.0 and tsht["fresh_sd"] == 0.0
+    assert cells["passive"]["fresh_mean"] == 29.0 and cells["random"]["fresh_mean"] == 1.0
+    from mshuman.analysis.comparison import fresh_markdown
+
+    lines = fresh_markdown(table).splitlines()
+    assert "did not select the policy, 10 per run" in lines[1]
+    assert lines[-1] == "| Walking forward | 8.00 (8.00 s, 5.0 cycles) | 29.00 (0.30 s, 0.0 cycles) | " \
+                        "1.00 (1.10 s, 0.0 cycles) |"
+    assert fresh_markdown(table_json(runs, {})) == ""  # no card, no second table
 
 
 @pytest.mark.slow

@@ -305,6 +305,13 @@ def _fall_only(card: dict, name: str, key: str):
     return None if value is None else float(value)
 
 
+def _fresh_return(card: dict, name: str) -> float | None:
+    """The mean episode return of ``name`` (policy, passive, random) on the card's fresh episodes under the
+    run's own task settings (the card's ``task_settings`` part), None without it."""
+    returns = ((card.get("task_settings") or {}).get(name) or {}).get("returns")
+    return float(np.mean(returns)) if returns else None
+
+
 def table_json(runs: list[RunSummary], cards: dict[Path, dict] | None = None) -> dict:
     """Table I as data: ``cells.<task>.<method>`` with ``returns`` (each seed's maximum evaluation return),
     ``mean``, ``sd`` (population sd over seeds, as ``table.md``), ``seeds``, ``upright_s`` and ``gait_cycles``
@@ -329,10 +336,13 @@ def table_json(runs: list[RunSummary], cards: dict[Path, dict] | None = None) ->
             vals = [float(r.max_eval_return) for r in group]
             up = [_fall_only(cards[r.path], "policy", "upright_s_mean") if r.path in cards else None for r in group]
             gc = [_fall_only(cards[r.path], "policy", "gait_cycles_mean") if r.path in cards else None for r in group]
+            fresh = [_fresh_return(cards[r.path], "policy") if r.path in cards else None for r in group]
+            known = [v for v in fresh if v is not None]
             entry = {"seeds": [r.seed for r in group], "returns": vals, "mean": float(np.mean(vals)),
                      "sd": float(np.std(vals)), "complete": [r.complete for r in group],
                      "upright_s": mean(up), "gait_cycles": mean(gc), "upright_s_per_seed": up,
-                     "gait_cycles_per_seed": gc}
+                     "gait_cycles_per_seed": gc, "fresh_returns": fresh, "fresh_mean": mean(known),
+                     "fresh_sd": float(np.std(known)) if known else None}
             if method in METHODS and METHODS[method].two_stage:
                 entry["stage_best"] = [{k: v for k, v in stage_best(r.path).items()} for r in group]
             cell[method] = entry
@@ -345,12 +355,45 @@ def table_json(runs: list[RunSummary], cards: dict[Path, dict] | None = None) ->
             cell[name] = {"returns": [float(np.mean(vals))], "mean": float(np.mean(vals)), "sd": float(np.std(vals)),
                           "upright_s": mean([_fall_only(cards[r.path], name, "upright_s_mean") for r in with_card]),
                           "gait_cycles": mean([_fall_only(cards[r.path], name, "gait_cycles_mean")
-                                               for r in with_card])}
+                                               for r in with_card]),
+                          "fresh_mean": mean([_fresh_return(cards[r.path], name) for r in with_card])}
     card_keys = sorted({json.dumps(c.get("card_key"), sort_keys=True) for c in cards.values()})
     return {"cells": cells, "card": [json.loads(k) for k in card_keys],
-            "note": "returns: maximum deterministic evaluation return of each run on its own evaluation episodes; "
-                    "upright_s, gait_cycles: the walking score card, fall test only, of each run's best-evaluated "
-                    "policy on fresh episodes (card)"}
+            "note": "returns: maximum deterministic evaluation return of each run on its own evaluation episodes "
+                    "(the episodes that selected the policy); fresh_returns, fresh_mean, fresh_sd: the mean episode "
+                    "return of each run's best-evaluated policy on the card's fresh episodes under the run's task "
+                    "settings; upright_s, gait_cycles: the walking score card, fall test only, on fresh episodes "
+                    "(card)"}
+
+
+def fresh_markdown(table: dict) -> str:
+    """The Table I layout again on the score card's fresh episodes (:func:`table_json`'s ``fresh_*``, upright
+    seconds and gait cycles), for the runs that have a card; empty when none has."""
+    cells = table["cells"]
+    methods = _ordered({m for c in cells.values() for m in c} - set(BASELINE_ORDER), tuple(METHODS))
+    baselines = [b for b in BASELINE_ORDER if any(b in c for c in cells.values())]
+    if not any(c.get(m, {}).get("fresh_mean") is not None for c in cells.values() for m in methods):
+        return ""
+
+    def show(entry: dict | None) -> str:
+        if not entry or entry.get("fresh_mean") is None:
+            return "—"
+        known = [v for v in entry.get("fresh_returns") or [] if v is not None]
+        head = f"{entry['fresh_mean']:.2f}" + (f" ± {entry['fresh_sd']:.2f}" if len(known) > 1 else "")
+        if entry.get("upright_s") is not None:
+            head += f" ({entry['upright_s']:.2f} s, {entry['gait_cycles']:.1f} cycles)"
+        return head
+
+    titles = [_method_title(m) for m in methods] + [BASELINE_TITLES[b] for b in baselines]
+    lines = ["| task | " + " | ".join(titles) + " |", "|---|" + "---|" * len(titles)]
+    for task, cell in cells.items():
+        lines.append(f"| {TASKS[task].title if task in TASKS else task} | "
+                     + " | ".join(show(cell.get(m)) for m in methods + baselines) + " |")
+    episodes = sorted({k.get("episodes") for k in table.get("card", []) if k})
+    return "\n".join([
+        "", "On fresh episodes (the walking score card: episodes that did not select the policy, "
+        f"{'/'.join(map(str, episodes))} per run): mean return under the run's task settings, mean ± sd over "
+        "seeds; in brackets seconds upright and complete gait cycles with the fall test only.", "", *lines]) + "\n"
 
 
 def write_comparison(run_dirs: list[str | Path], out: str | Path, card_episodes: int = 0,
@@ -366,7 +409,10 @@ def write_comparison(run_dirs: list[str | Path], out: str | Path, card_episodes:
     md, csv_path = write_table(rows, out / "table.md", out / "table.csv")
     cards = {r.path: run_card(r.path, card_episodes, progress=progress) for r in runs if card_episodes > 0
              and r.complete}
-    table = write_json_atomic(out / "table.json", table_json(runs, cards), parents=True)
+    data = table_json(runs, cards)
+    table = write_json_atomic(out / "table.json", data, parents=True)
+    if fresh := fresh_markdown(data):
+        write_text_atomic(md, markdown_table(rows) + fresh)
     png = plot_learning_curves(runs, out / "learning_curves.png")
     return {"table_md": str(md), "table_csv": str(csv_path), "table_json": str(table),
             "learning_curves": str(png), "rows": rows, "incomplete": [str(r.path) for r in runs if not r.complete]}
