@@ -8,7 +8,9 @@ adds what only the CPU env has: MuJoCo's bad-state warning counters, the largest
 ``info``) and the step's packed inputs. Every kernel takes plain float64/int64 arrays (MjData's fields as they
 are) and writes into buffers the caller owns. Elementwise products keep NumPy's operation order (no fused
 multiply-add, ``fastmath`` off), so an observation is bit for bit what the NumPy formula gives; the sums are
-sequential. ``cache=True`` compiles once per machine (Numba's cache beside the source, or ``NUMBA_CACHE_DIR``).
+sequential. ``cache=True`` compiles once per machine (Numba's cache beside the source, or ``NUMBA_CACHE_DIR``);
+Numba checks only the calling function's own file, so after an edit of ``task_core.py`` delete the
+``__pycache__/*.nbi``/``*.nbc`` files of this package (an installed release replaces both files).
 Why the step's readout is one call with few arguments: benchmarks/README.md ("The env step").
 """
 
@@ -186,7 +188,7 @@ def step_readout(mem, layout, ints, floats, bad_counts, table, buf, obs, bad_bef
         ints[c.muscle_rows[0]:c.muscle_rows[1]], ints[c.act_rows[0]:c.act_rows[1]],
         floats[c.force_scale[0]:c.force_scale[1]], floats[c.length_scale[0]:c.length_scale[1]],
         floats[c.length_offset[0]:c.length_offset[1]], floats[c.velocity_scale[0]:c.velocity_scale[1]],
-        root_horizontal, c.root_inv, c.clip, diverged)
+        root_horizontal, c.root_inv, c.clip, np.full(1, diverged))
     for j in range(buf.size):
         obs[j] = buf[j]
     if diverged:

@@ -151,7 +151,7 @@ class ObservationNormaliser:
         self.write_task(task)
         clipped = observation(self.buffer, np.full(1, phase), data.qpos, data.qvel, data.actuator_force,
                               data.actuator_length, data.actuator_velocity, data.act, target_qpos, target_qvel,
-                              *self.arguments, repair)
+                              *self.arguments, np.full(1, repair))
         return self.publish(), int(clipped)
 
     def write_task(self, task: dict[str, np.ndarray] | None) -> None:

@@ -151,6 +151,13 @@ def task_arithmetic(xp, jit: Callable = _plain) -> TaskArithmetic:
         return xp.logical_not(xp.logical_and((qvel * qvel).sum(-1) <= max_qvel_sq, xp.isfinite(qacc.sum(-1))))
 
     @jit
+    def put(out, k, x):
+        """``out[..., k:k + n] = x`` for ``x`` (…, n); returns k + n."""
+        n = x.shape[-1]
+        out[..., k:k + n] = x
+        return k + n
+
+    @jit
     def observation(out, phase, qpos, qvel, force, length, velocity, act, target_q, target_v, qpos_columns,
                     q_offset, q_inv, v_inv, muscle_rows, act_rows, force_scale, length_scale, length_offset,
                     velocity_scale, root_horizontal, root_inv, clip, repair):
@@ -158,25 +165,24 @@ def task_arithmetic(xp, jit: Callable = _plain) -> TaskArithmetic:
         state, the gait ``phase`` (…, 1) in cycles and the targets) in the layout of
         :class:`~mshuman.envs.observation.ObservationNormaliser`, the task entries after them left as the
         caller wrote them; then, over all of ``out``, non-finite values replaced by 0 / ±clip where ``repair``
-        (a bool, or (…, 1) bools), and everything clipped to ±clip. Returns the entries clipped (…)."""
+        (…, 1) is set, and everything clipped to ±clip. Returns the entries clipped (…)."""
         angle = 2.0 * math.pi * phase
-        parts = xp.concatenate((
-            xp.sin(angle), xp.cos(angle),
-            (qpos[..., qpos_columns] - q_offset) * q_inv,
-            qvel * v_inv,
-            force[..., muscle_rows] * force_scale,
-            length[..., muscle_rows] * length_scale + length_offset,
-            velocity[..., muscle_rows] * velocity_scale,
-            act[..., act_rows],
-            (target_q[..., qpos_columns] - q_offset) * q_inv,
-            target_v * v_inv,
-            (target_q[..., root_horizontal] - qpos[..., root_horizontal]) * root_inv), axis=-1)
-        out[..., :parts.shape[-1]] = parts
-        x = out
-        broken = xp.logical_and(repair, xp.logical_not(xp.isfinite(x)))
-        x = xp.where(broken, xp.where(x != x, 0.0, xp.where(x > 0, clip, -clip)), x)
-        clipped = (xp.abs(x) > clip).sum(-1)
-        out[..., :] = xp.clip(x, -clip, clip)
+        k = put(out, 0, xp.sin(angle))
+        k = put(out, k, xp.cos(angle))
+        k = put(out, k, (qpos[..., qpos_columns] - q_offset) * q_inv)
+        k = put(out, k, qvel * v_inv)
+        k = put(out, k, force[..., muscle_rows] * force_scale)
+        k = put(out, k, length[..., muscle_rows] * length_scale + length_offset)
+        k = put(out, k, velocity[..., muscle_rows] * velocity_scale)
+        k = put(out, k, act[..., act_rows])
+        k = put(out, k, (target_q[..., qpos_columns] - q_offset) * q_inv)
+        k = put(out, k, target_v * v_inv)
+        put(out, k, (target_q[..., root_horizontal] - qpos[..., root_horizontal]) * root_inv)
+        if xp.any(repair):  # after a divergence: the state's NaN and inf out of the observation
+            broken = xp.logical_and(repair, xp.logical_not(xp.isfinite(out)))
+            out[..., :] = xp.where(broken, xp.where(out != out, 0.0, xp.where(out > 0, clip, -clip)), out)
+        clipped = xp.logical_or(out > clip, out < -clip).sum(-1)
+        xp.clip(out, -clip, clip, out=out)
         return clipped
 
     return TaskArithmetic(quat_error_sq, tracking_sums, summary, fell, unstable, observation)
