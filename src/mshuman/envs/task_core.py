@@ -4,7 +4,7 @@ orientation error and the observation's linear map.
 
 :func:`task_arithmetic` writes each formula once, for an array library ``xp`` that has NumPy's names for the
 few functions it calls (``sqrt``, ``arctan2``, ``where``, ``isfinite``, ``logical_*``, ``any``,
-``sin``, ``cos``, ``clip``, ``abs``: NumPy and torch both do). Every function indexes the last axis only, so a
+``sin``, ``cos``, ``clip``: NumPy and torch both do). Every function indexes the last axis only, so a
 state is an array of shape ``(n,)`` for one env and ``(N, n)`` for N worlds. The CPU env compiles the NumPy
 form with Numba (:mod:`mshuman.envs.kernels`, which adds what only MuJoCo's CPU state has: the warning
 counters and the step's packed inputs); the batched backend (:class:`~mshuman.envs.batched.WalkTerms`) calls
