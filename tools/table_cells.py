@@ -4,8 +4,8 @@ A grid (``mshuman compare --out GRID``) holds every run's weights, checkpoints a
 for a repository, and lost with the machine when the machine is lent for one session. What a table needs of a
 finished run is small: its configuration, progress, metrics, evaluations, log and cached score card. So:
 
-    python tools/table_cells.py keep GRID docs/table1      # finished runs' small files -> docs/table1/cells/<run>/
-                                                           # and GRID's table.json, table.md, curves
+    python tools/table_cells.py keep GRID docs/table1      # finished runs' small files -> docs/table1/cells/<run>/,
+                                                           # then the table and curves of every kept cell
     python tools/table_cells.py restore docs/table1 GRID   # cells -> GRID/runs/<run>/ (a run already there is
                                                            # left as it is)
 
@@ -26,7 +26,6 @@ import sys
 from pathlib import Path
 
 CELL_FILES = ("config.json", "progress.json", "metrics.json", "eval.json", "eval.csv", "train.log", "scorecard.json")
-TABLE_FILES = ("table.json", "table.md", "table.csv")
 
 
 def _complete(run: Path) -> bool:
@@ -37,8 +36,10 @@ def _complete(run: Path) -> bool:
 
 
 def keep(grid: Path, dest: Path) -> list[str]:
-    """Copy every complete run of ``grid`` (its :data:`CELL_FILES`) into ``dest/cells/<run>/``, and the grid's
-    table files and curve figures into ``dest``; returns the runs kept. A cell already kept is updated."""
+    """Copy every complete run of ``grid`` (its :data:`CELL_FILES`) into ``dest/cells/<run>/`` (a cell already
+    kept is updated), then write ``dest``'s table files and curves from all the kept cells with this checkout's
+    ``mshuman`` (so the table has every kept cell, in this version's format, whatever version ran the grid);
+    returns the runs kept."""
     runs = sorted(p for p in (grid / "runs").iterdir() if p.is_dir() and _complete(p))
     for run in runs:
         cell = dest / "cells" / run.name
@@ -46,10 +47,26 @@ def keep(grid: Path, dest: Path) -> list[str]:
         for name in CELL_FILES:
             if (run / name).is_file():
                 shutil.copy2(run / name, cell / name)
-    for f in [*(grid / n for n in TABLE_FILES), *grid.glob("*.png"), *grid.glob("*.svg")]:
-        if f.is_file():
-            shutil.copy2(f, dest / f.name)
+    write_table(dest)
     return [r.name for r in runs]
+
+
+def write_table(dest: Path) -> None:
+    """``dest``'s table (``table.md``, ``table.csv``, ``table.json``) and learning curves from its kept cells, with
+    the cells' cached score cards when every cell has one made with the same episodes (a kept cell has no
+    policy to make one with)."""
+    from mshuman.analysis.comparison import write_comparison
+
+    cells = sorted(p for p in (dest / "cells").glob("*") if p.is_dir())
+    keys = set()
+    for cell in cells:
+        try:
+            keys.add(json.dumps(json.loads((cell / "scorecard.json").read_text()).get("card_key"), sort_keys=True))
+        except (OSError, ValueError):
+            keys.add("none")
+    episodes = (json.loads(keys.pop()) or {}).get("episodes", 0) if len(keys) == 1 and "none" not in keys else 0
+    if cells:
+        write_comparison(cells, dest, card_episodes=episodes)
 
 
 def restore(source: Path, grid: Path) -> list[str]:

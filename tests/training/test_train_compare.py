@@ -229,8 +229,8 @@ def test_a_signal_to_compare_alone_stops_the_running_run_at_a_checkpoint_and_sta
 @pytest.mark.slow
 def test_a_killed_grid_resumes_to_the_table_of_an_uninterrupted_one(tmp_path, monkeypatch):
     """Two runs, the second killed after a checkpoint (nothing after it runs), then the same call again: the
-    table equals the uninterrupted grid's; restoring the first run's kept cell (tools/table_cells.py) instead
-    of the run itself gives that table too."""
+    table equals the uninterrupted grid's; the kept cells (tools/table_cells.py) make that table, and restoring
+    the first run's kept cell instead of the run itself gives it too."""
     import importlib.util
     import shutil
 
@@ -276,6 +276,7 @@ def test_a_killed_grid_resumes_to_the_table_of_an_uninterrupted_one(tmp_path, mo
     spec.loader.exec_module(tool)
     assert tool.keep(tmp_path / "whole", tmp_path / "kept") == ["walk-e2e-seed0", "walk-tsht-seed0"]
     assert not list((tmp_path / "kept" / "cells").rglob("*.zip"))  # no weights kept
+    assert cells(tmp_path / "kept") == cells(tmp_path / "whole")  # the kept cells' own table, made anew
     shutil.rmtree(tmp_path / "whole" / "runs" / "walk-e2e-seed0")
     assert tool.restore(tmp_path / "kept", tmp_path / "whole") == ["walk-e2e-seed0"]
     grid(tmp_path / "whole")
