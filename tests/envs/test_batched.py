@@ -48,7 +48,9 @@ def test_batched_quaternion_error_is_mujocos_subquat():
     expected = np.zeros((50, 3))
     for i in range(50):
         mujoco.mju_subQuat(expected[i], qa[i], qb[i])
-    got = task_arithmetic(torch).quat_error_sq(torch.as_tensor(qa), torch.as_tensor(qb)).numpy()
+    none = torch.zeros(0, dtype=torch.long)
+    got = task_arithmetic(torch).tracking_sums(torch.as_tensor(qa), torch.zeros(50, 0), torch.as_tensor(qb),
+                                               torch.zeros(50, 0), none, none, none, none, 0)[2].numpy()
     np.testing.assert_allclose(got, (expected * expected).sum(1), rtol=1e-10, atol=1e-20)
     assert got[0] == 0.0
 

@@ -9,8 +9,15 @@ import mujoco
 import numpy as np
 import pytest
 
-from mshuman.envs.kernels import clip_excitation, joint_max, quat_error_sq, tracking_sums, unstable
+from mshuman.envs.kernels import clip_excitation, joint_max, tracking_sums, unstable
 from mshuman.envs.task_core import index_array, task_arithmetic
+
+
+def quat_error_sq(q, ref, sums=tracking_sums):
+    """The free root's orientation error alone: ``tracking_sums``' concerned sum of quaternions ``q`` and ``ref``
+    (qpos address 0) with no other coordinate tracked."""
+    none = np.zeros(0, np.int64)
+    return sums(q, none * 1.0, ref, none * 1.0, none, none, none, none, 0)[2]
 
 
 def _error_sums(dq, dv, L):
@@ -201,7 +208,9 @@ def test_step_readout_is_the_documented_errors_fall_test_and_observation(fixture
     pos, vel, con = _error_sums(d.qpos - qref, d.qvel - vref, L)
     if L.root_quat >= 0:
         a = L.root_quat
-        con += quat_error_sq(d.qpos[a:a + 4], qref[a:a + 4])
+        rot = np.zeros(3)
+        mujoco.mju_subQuat(rot, d.qpos[a:a + 4], qref[a:a + 4])
+        con += rot @ rot
     n_q, n_v, n_c = L.counts
     pelvis, ref_pelvis = L.height_offset + d.qpos[L.root_vertical], L.height_offset + qref[L.root_vertical]
     e = d.qpos - qref
@@ -302,3 +311,27 @@ def test_an_engine_error_raises_instead_of_ending_the_process(walk_myo):
     finally:
         u.model.opt.integrator = saved
     walk_myo.reset(seed=1)
+
+
+def test_a_second_process_loads_the_compiled_step_from_numbas_cache():
+    """The step's compiled functions are taken from Numba's cache by the next process, not compiled again (a
+    compiled function whose closure held another compiled one got a new cache key in every process)."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import json, gymnasium as gym, numpy as np, mshuman\n"
+        "from mshuman.envs import kernels\n"
+        "from mshuman.motion import reference\n"
+        "e = gym.make('mshuman/Walk-v0', model='myofullbody'); e.reset(seed=0)\n"
+        "e.step(np.zeros(e.unwrapped.n_muscles, np.float32))\n"
+        "fs = (kernels.step_readout, kernels.observation, kernels.clip_excitation, reference._spline_state)\n"
+        "print(json.dumps({f.__name__: [sum(f.stats.cache_hits.values()), sum(f.stats.cache_misses.values())]"
+        " for f in fs}))\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    for _ in range(2):  # the first may compile (a fresh checkout); the second must not
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    stats = json.loads(out.stdout.strip().splitlines()[-1])
+    assert stats == {name: [1, 0] for name in ("step_readout", "observation", "clip_excitation", "spline_state")}

@@ -89,7 +89,7 @@ class WarpOptions:
     dtype: str = "float32"  # torch dtype of observation and reward (Warp's state is float32)
 
 
-_SPLINE = spline_arithmetic(torch, lambda a, x: torch.searchsorted(a, x, right=True))  # the reference's, with torch
+_SPLINE = spline_arithmetic(torch)  # the reference's, with torch
 
 
 # ---- batched reference --------------------------------------------------------------------------------

@@ -49,7 +49,7 @@ def clip_excitation(action, ctrl, rows):
 
 
 # the task's formulas (task_core.task_arithmetic), compiled; module-level names so that compiled code calls them
-quat_error_sq, tracking_sums, summary, fell, unstable, observation = task_arithmetic(np, _jit)
+tracking_sums, summary, fell, unstable, observation = task_arithmetic(np, _jit)
 
 
 @_jit
@@ -202,5 +202,5 @@ def step_readout(mem, layout, ints, floats, bad_counts, table, buf, obs, bad_bef
 
 
 __all__ = ["ERROR_KEYS", "STEP_LAYOUT", "Readout", "TrackingErrors", "clip_excitation", "fell", "joint_max",
-           "mjdata_view", "observation", "pack_step", "quat_error_sq", "step_readout", "summary", "tracking_sums",
+           "mjdata_view", "observation", "pack_step", "step_readout", "summary", "tracking_sums",
            "unstable"]

@@ -79,7 +79,6 @@ class ObservationMap:
 class TaskArithmetic(NamedTuple):
     """The task's per-step formulas for one array library (:func:`task_arithmetic`)."""
 
-    quat_error_sq: Callable
     tracking_sums: Callable
     summary: Callable
     fell: Callable
@@ -93,41 +92,38 @@ def _plain(f):
 
 def task_arithmetic(xp, jit: Callable = _plain) -> TaskArithmetic:
     """The task's formulas over the last axis, for the array library ``xp`` (``numpy`` or ``torch``), each
-    function passed through ``jit`` as it is defined (``numba.njit(...)`` for the CPU env's compiled form, so
-    that the functions may call one another compiled)."""
-
-    @jit
-    def quat_error_sq(q, ref):
-        """``|mju_subQuat(q, ref)|²`` of quaternions (…, 4) -> (…): the squared angle (rad²) of the rotation from
-        the reference orientation to the current one, the shorter way round. As MuJoCo computes it: the
-        quaternion ``conj(ref) * q``, its angle ``2 atan2(|xyz|, w)``, less 2π beyond π; no axis (|xyz| below
-        mju_normalize3's 1e-15), no angle."""
-        aw, ax, ay, az = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-        bw, bx, by, bz = ref[..., 0], -ref[..., 1], -ref[..., 2], -ref[..., 3]
-        x = bw * ax + bx * aw + by * az - bz * ay
-        y = bw * ay - bx * az + by * aw + bz * ax
-        z = bw * az + bx * ay - by * ax + bz * aw
-        w = bw * aw - bx * ax - by * ay - bz * az
-        s = xp.sqrt(x * x + y * y + z * z)
-        angle = 2.0 * xp.arctan2(s, w)
-        angle = xp.where(angle > math.pi, angle - 2.0 * math.pi, angle)
-        angle = xp.where(s >= 1e-15, angle, 0.0)
-        return angle * angle
+    function passed through ``jit`` as it is defined (``numba.njit(...)`` for the CPU env's compiled form).
+    None of them calls another: a compiled function whose closure holds another compiled one gets a new cache
+    key in every process (Numba pickles the closure's contents into the key, and a dispatcher pickles with a
+    per-process id), so it would be compiled again by each process."""
 
     @jit
     def tracking_sums(qpos, qvel, ref_q, ref_v, tracked_q, tracked_v, concerned_q, root_horizontal, root_quat):
         """(position², velocity², concerned², pelvis offset from the reference in the horizontal plane (m)) of a
         state against its reference: sums of squared errors over ``tracked_q``, ``tracked_v`` and
-        ``concerned_q``, a free root's orientation error (:func:`quat_error_sq` of the quaternion at qpos
-        address ``root_quat``; -1: none) added to the concerned sum."""
+        ``concerned_q``, plus, with a free root (its quaternion at qpos address ``root_quat``; -1: none), the
+        squared angle (rad²) of the rotation from the reference orientation to the current one, the shorter way
+        round, in the concerned sum. That angle as MuJoCo's ``mju_subQuat`` computes it: the quaternion
+        ``conj(ref) * q``, its angle ``2 atan2(|xyz|, w)``, less 2π beyond π; no axis (|xyz| below
+        mju_normalize3's 1e-15), no angle."""
         eq = qpos[..., tracked_q] - ref_q[..., tracked_q]
         ev = qvel[..., tracked_v] - ref_v[..., tracked_v]
         ec = qpos[..., concerned_q] - ref_q[..., concerned_q]
         eh = qpos[..., root_horizontal] - ref_q[..., root_horizontal]
         concerned = (ec * ec).sum(-1)
         if root_quat >= 0:
-            concerned = concerned + quat_error_sq(qpos[..., root_quat:root_quat + 4],
-                                                  ref_q[..., root_quat:root_quat + 4])
+            a = root_quat
+            aw, ax, ay, az = qpos[..., a], qpos[..., a + 1], qpos[..., a + 2], qpos[..., a + 3]
+            bw, bx, by, bz = ref_q[..., a], -ref_q[..., a + 1], -ref_q[..., a + 2], -ref_q[..., a + 3]
+            x = bw * ax + bx * aw + by * az - bz * ay
+            y = bw * ay - bx * az + by * aw + bz * ax
+            z = bw * az + bx * ay - by * ax + bz * aw
+            w = bw * aw - bx * ax - by * ay - bz * az
+            s = xp.sqrt(x * x + y * y + z * z)
+            angle = 2.0 * xp.arctan2(s, w)
+            angle = xp.where(angle > math.pi, angle - 2.0 * math.pi, angle)
+            angle = xp.where(s >= 1e-15, angle, 0.0)
+            concerned = concerned + angle * angle
         return (eq * eq).sum(-1), (ev * ev).sum(-1), concerned, xp.sqrt((eh * eh).sum(-1))
 
     @jit
@@ -151,13 +147,6 @@ def task_arithmetic(xp, jit: Callable = _plain) -> TaskArithmetic:
         return xp.logical_not(xp.logical_and((qvel * qvel).sum(-1) <= max_qvel_sq, xp.isfinite(qacc.sum(-1))))
 
     @jit
-    def put(out, k, x):
-        """``out[..., k:k + n] = x`` for ``x`` (…, n); returns k + n."""
-        n = x.shape[-1]
-        out[..., k:k + n] = x
-        return k + n
-
-    @jit
     def observation(out, phase, qpos, qvel, force, length, velocity, act, target_q, target_v, qpos_columns,
                     q_offset, q_inv, v_inv, muscle_rows, act_rows, force_scale, length_scale, length_offset,
                     velocity_scale, root_horizontal, root_inv, clip, repair):
@@ -167,17 +156,21 @@ def task_arithmetic(xp, jit: Callable = _plain) -> TaskArithmetic:
         caller wrote them; then, over all of ``out``, non-finite values replaced by 0 / ±clip where ``repair``
         (…, 1) is set, and everything clipped to ±clip. Returns the entries clipped (…)."""
         angle = 2.0 * math.pi * phase
-        k = put(out, 0, xp.sin(angle))
-        k = put(out, k, xp.cos(angle))
-        k = put(out, k, (qpos[..., qpos_columns] - q_offset) * q_inv)
-        k = put(out, k, qvel * v_inv)
-        k = put(out, k, force[..., muscle_rows] * force_scale)
-        k = put(out, k, length[..., muscle_rows] * length_scale + length_offset)
-        k = put(out, k, velocity[..., muscle_rows] * velocity_scale)
-        k = put(out, k, act[..., act_rows])
-        k = put(out, k, (target_q[..., qpos_columns] - q_offset) * q_inv)
-        k = put(out, k, target_v * v_inv)
-        put(out, k, (target_q[..., root_horizontal] - qpos[..., root_horizontal]) * root_inv)
+        parts = (xp.sin(angle), xp.cos(angle),
+                 (qpos[..., qpos_columns] - q_offset) * q_inv,
+                 qvel * v_inv,
+                 force[..., muscle_rows] * force_scale,
+                 length[..., muscle_rows] * length_scale + length_offset,
+                 velocity[..., muscle_rows] * velocity_scale,
+                 act[..., act_rows],
+                 (target_q[..., qpos_columns] - q_offset) * q_inv,
+                 target_v * v_inv,
+                 (target_q[..., root_horizontal] - qpos[..., root_horizontal]) * root_inv)
+        k = 0
+        for part in parts:  # each into its place in the buffer
+            n = part.shape[-1]
+            out[..., k:k + n] = part
+            k += n
         if xp.any(repair):  # after a divergence: the state's NaN and inf out of the observation
             broken = xp.logical_and(repair, xp.logical_not(xp.isfinite(out)))
             out[..., :] = xp.where(broken, xp.where(out != out, 0.0, xp.where(out > 0, clip, -clip)), out)
@@ -185,7 +178,7 @@ def task_arithmetic(xp, jit: Callable = _plain) -> TaskArithmetic:
         xp.clip(out, -clip, clip, out=out)
         return clipped
 
-    return TaskArithmetic(quat_error_sq, tracking_sums, summary, fell, unstable, observation)
+    return TaskArithmetic(tracking_sums, summary, fell, unstable, observation)
 
 
 

@@ -156,10 +156,11 @@ def _plain(f):
     return f
 
 
-def spline_arithmetic(xp, searchsorted: Callable, jit: Callable = _plain) -> Callable:
+def spline_arithmetic(xp, jit: Callable = _plain) -> Callable:
     """The reference's evaluation, written once for the array library ``xp`` (``numpy`` compiled by Numba for
-    the CPU queries, ``torch`` for the batched backend): ``spline_state(t, *spline, v) -> q``.
-    ``searchsorted(breaks, x)`` is the library's right-sided search; ``jit`` compiles (``numba.njit``)."""
+    the CPU queries, ``torch`` for the batched backend): ``spline_state(t, *spline, v) -> q``; ``jit`` compiles
+    (``numba.njit``). It calls no other compiled function (see :func:`mshuman.envs.task_core.task_arithmetic`
+    on why)."""
 
     @jit
     def spline_state(t, breaks, coef, cyclic, period, duration, advance, scalar_q, scalar_v, quat_q, quat_pairs, v):
@@ -172,7 +173,7 @@ def spline_arithmetic(xp, searchsorted: Callable, jit: Callable = _plain) -> Cal
         2 conj(q) ⊗ dq/dt (vector part, q normalised); a clip's q̇ is 0 outside [0, duration]. The loops run
         over ``quat_q`` and ``quat_pairs``, index arrays on the host."""
         tl = t % period if cyclic else xp.clip(t, 0.0, duration)
-        seg = xp.clip(searchsorted(breaks, tl) - 1, 0, coef.shape[1] - 1)
+        seg = xp.clip(xp.searchsorted(breaks, tl, side="right") - 1, 0, coef.shape[1] - 1)
         d = (tl - breaks[seg])[:, None]
         d2 = d * d
         d3 = d2 * d
@@ -207,12 +208,7 @@ def spline_arithmetic(xp, searchsorted: Callable, jit: Callable = _plain) -> Cal
     return spline_state
 
 
-@njit(cache=True, nogil=True)
-def _search_right(a, x):
-    return np.searchsorted(a, x, side="right")
-
-
-_spline_state = spline_arithmetic(np, _search_right, njit(cache=True, nogil=True))  # compiled for the CPU queries
+_spline_state = spline_arithmetic(np, njit(cache=True, nogil=True))  # compiled for the CPU queries
 
 
 def _quat_columns(model: mujoco.MjModel) -> list[int]:
