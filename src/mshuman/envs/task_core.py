@@ -156,21 +156,28 @@ def task_arithmetic(xp, jit: Callable = _plain) -> TaskArithmetic:
         caller wrote them; then, over all of ``out``, non-finite values replaced by 0 / ±clip where ``repair``
         (…, 1) is set, and everything clipped to ±clip. Returns the entries clipped (…)."""
         angle = 2.0 * math.pi * phase
-        parts = (xp.sin(angle), xp.cos(angle),
-                 (qpos[..., qpos_columns] - q_offset) * q_inv,
-                 qvel * v_inv,
-                 force[..., muscle_rows] * force_scale,
-                 length[..., muscle_rows] * length_scale + length_offset,
-                 velocity[..., muscle_rows] * velocity_scale,
-                 act[..., act_rows],
-                 (target_q[..., qpos_columns] - q_offset) * q_inv,
-                 target_v * v_inv,
-                 (target_q[..., root_horizontal] - qpos[..., root_horizontal]) * root_inv)
-        k = 0
-        for part in parts:  # each into its place in the buffer
-            n = part.shape[-1]
-            out[..., k:k + n] = part
-            k += n
+        a, v, m, r = qpos_columns.shape[0], v_inv.shape[0], muscle_rows.shape[0], act_rows.shape[0]
+        # each part straight into its place (its temporary freed before the next is made)
+        out[..., 0:1] = xp.sin(angle)
+        out[..., 1:2] = xp.cos(angle)
+        k = 2
+        out[..., k:k + a] = (qpos[..., qpos_columns] - q_offset) * q_inv
+        k += a
+        out[..., k:k + v] = qvel * v_inv
+        k += v
+        out[..., k:k + m] = force[..., muscle_rows] * force_scale
+        k += m
+        out[..., k:k + m] = length[..., muscle_rows] * length_scale + length_offset
+        k += m
+        out[..., k:k + m] = velocity[..., muscle_rows] * velocity_scale
+        k += m
+        out[..., k:k + r] = act[..., act_rows]
+        k += r
+        out[..., k:k + a] = (target_q[..., qpos_columns] - q_offset) * q_inv
+        k += a
+        out[..., k:k + v] = target_v * v_inv
+        k += v
+        out[..., k:k + root_horizontal.shape[0]] = (target_q[..., root_horizontal] - qpos[..., root_horizontal]) * root_inv
         if xp.any(repair):  # after a divergence: the state's NaN and inf out of the observation
             broken = xp.logical_and(repair, xp.logical_not(xp.isfinite(out)))
             out[..., :] = xp.where(broken, xp.where(out != out, 0.0, xp.where(out > 0, clip, -clip)), out)
