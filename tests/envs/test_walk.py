@@ -220,6 +220,11 @@ def test_step_rate_benchmark_replays_the_same_physics(ms_human_dir, walking_gait
     assert out["env_steps_per_s"] > 0 and out["raw_steps_per_s"] > 0 and out["episodes"] >= 1
     assert out["ratio"] == pytest.approx(out["env_steps_per_s"] / out["raw_steps_per_s"])  # a rate, not a window
     assert out["physics_steps_per_s"] == pytest.approx(10 * out["raw_steps_per_s"])
+    assert out["timed_s"] == pytest.approx(30 / out["env_steps_per_s"] + 30 / out["raw_steps_per_s"])
+    # a time budget lengthens the measurement past the step count (the untimed warm-up is never counted)
+    longer = compare_step_rates("mshuman/Walk-v0", steps=5, seconds=0.3, model_dir=ms_human_dir,
+                                reference=walking_gait_file)
+    assert longer["timed_s"] >= 0.3 and longer["steps"] > 5 and longer["same_physics"] is True
 
 
 @pytest.mark.parametrize("limit", [0.15, 0.5])

@@ -198,13 +198,17 @@ def test_a_worker_starts_with_ctrl_c_ignored_so_an_early_one_prints_nothing():
 
     from mshuman.training.workers import interrupts_ignored
 
-    before = signal.getsignal(signal.SIGINT)
-    probe = "import signal, sys; sys.exit(10 + (signal.getsignal(signal.SIGINT) == signal.SIG_IGN))"
-    with interrupts_ignored():
-        inside = subprocess.run([sys.executable, "-c", probe]).returncode
-    outside = subprocess.run([sys.executable, "-c", probe]).returncode
-    assert (inside, outside) == (11, 10)
-    assert signal.getsignal(signal.SIGINT) is before
+    # Python's own handler first: a test run started in the background (``cmd &``) inherits SIGINT ignored
+    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        probe = "import signal, sys; sys.exit(10 + (signal.getsignal(signal.SIGINT) == signal.SIG_IGN))"
+        with interrupts_ignored():
+            inside = subprocess.run([sys.executable, "-c", probe]).returncode
+        outside = subprocess.run([sys.executable, "-c", probe]).returncode
+        assert (inside, outside) == (11, 10)
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGINT, inherited)
 
 
 def test_a_pool_process_that_never_closed_its_workers_still_exits(tmp_path):

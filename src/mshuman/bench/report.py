@@ -33,7 +33,7 @@ def run_benchmarks(model: str | None = None, frame_skip: int = 10, seconds: floa
     loaded = load_model(model, floor=True)
     progress(f"bench: {loaded.describe()}")
     progress("bench: raw physics and env (the env's episodes replayed with mj_step alone)")
-    rates = compare_step_rates("mshuman/Walk-v0", steps=max(50, int(seconds * 40)), model=loaded.source.name,
+    rates = compare_step_rates("mshuman/Walk-v0", steps=50, seconds=2 * seconds, model=loaded.source.name,
                                frame_skip=frame_skip)
     raw_rate, env_rate_ = rates["physics_steps_per_s"], rates["env_steps_per_s"] * rates["frame_skip"]
     envr = EnvRunner(loaded.source.name, frame_skip)
