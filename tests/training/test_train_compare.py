@@ -196,10 +196,11 @@ def test_sar_ours_starts_from_tshts_finished_first_stage(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("how", ["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("how", ["SIGINT", "SIGTERM", "SIGINT, started with &"])
 def test_a_signal_to_compare_alone_stops_the_running_run_at_a_checkpoint_and_starts_no_other(tmp_path, how):
     """`kill -INT` or `kill -TERM` of the compare process only (a scheduler, a script): it passes the interrupt to
-    the run in progress, which stops at a checkpoint, and no queued run starts; the same command continues."""
+    the run in progress, which stops at a checkpoint, and no queued run starts; the same command continues. Also
+    for a compare started in the background by a script (``cmd &``), which inherits SIGINT ignored."""
     import os
     import signal
     import subprocess
@@ -214,12 +215,18 @@ def test_a_signal_to_compare_alone_stops_the_running_run_at_a_checkpoint_and_sta
     cmd += ["--model-dir", model["model_dir"]] if "model_dir" in model else []
     for k, v in sets.items():
         cmd += ["--set", f"{k}={json.dumps(v)}"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    background = how.endswith("&")
+    inherited = signal.signal(signal.SIGINT, signal.SIG_IGN if background else signal.default_int_handler)
+    try:  # the child inherits this process's SIGINT disposition, as one started by a shell inherits the shell's
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                start_new_session=True)
+    finally:
+        signal.signal(signal.SIGINT, inherited)
     first = out / "runs" / "walk-e2e-seed0"
     deadline = time.time() + 300
     while not list((first / "train").glob("checkpoints/step_*")) and time.time() < deadline and proc.poll() is None:
         time.sleep(0.5)
-    os.kill(proc.pid, getattr(signal, how))  # this process alone, not its group
+    os.kill(proc.pid, getattr(signal, how.split(",")[0]))  # this process alone, not its group
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 130 and "Traceback" not in err, err[-2000:]
     assert "stopped at a checkpoint" in (first / "train.log").read_text()

@@ -320,7 +320,9 @@ def _terminal_interrupted_group() -> bool:
 
 @contextlib.contextmanager
 def _sigterm_interrupts():
-    """SIGTERM raises KeyboardInterrupt in the main thread inside the block (as Ctrl-C does)."""
+    """SIGTERM raises KeyboardInterrupt in the main thread inside the block, as SIGINT does, also where SIGINT
+    came ignored (a command started with ``&`` by a script inherits it so, and Python then installs no handler
+    of its own): ``kill -INT`` stops a background grid as ``mshuman train`` stops."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -328,11 +330,15 @@ def _sigterm_interrupts():
     def handler(signum, frame):
         raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGTERM, handler)
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    signal.signal(signal.SIGTERM, handler)
+    if previous[signal.SIGINT] == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for s, h in previous.items():
+            signal.signal(s, h)
 
 
 def _import_ray():
