@@ -92,6 +92,25 @@ def test_passive_and_random_are_columns_of_the_table_and_lines_of_the_curves(tmp
     assert png.stat().st_size > 1000
 
 
+def test_each_panel_of_the_curves_names_its_own_methods_and_levels(tmp_path, monkeypatch):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mshuman.analysis.comparison import plot_learning_curves
+
+    runs = [_summary("walk", "tsht", 0, 10.0), _summary("walk", "tsht", 1, 14.0), _summary("walk", "sar", 0, 3.0),
+            _summary("prosthetic", "e2e", 0, 1.0)]
+    runs[3].baselines = {"passive": {"return_mean": 30.0}}
+    figures = []
+    monkeypatch.setattr(plt, "close", figures.append)
+    plot_learning_curves(runs, tmp_path / "curves.png")
+    walk, prosthetic = ([t.get_text() for t in ax.get_legend().get_texts()] for ax in figures[0].axes)
+    assert walk == ["Ours (TSHT) (n=2)", "SAR (n=1)"]
+    assert prosthetic[0] == "E2E (n=1)" and "30.0" in prosthetic[1]
+
+
 def test_table_json_cells_carry_returns_stage_bests_and_card_figures(tmp_path):
     from mshuman.analysis.comparison import table_json
 

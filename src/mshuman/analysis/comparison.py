@@ -249,8 +249,8 @@ def plot_learning_curves(runs: list[RunSummary], path: str | Path, dpi: int = 12
         ax.set_xlabel("environment steps")
         ax.grid(alpha=0.3)
         ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 3))
+        ax.legend(fontsize=7, loc="best")  # each panel its own: its methods, seed counts and baseline levels
     axes[0][0].set_ylabel("evaluation return")
-    axes[0][-1].legend(fontsize=8, loc="best")
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
