@@ -41,6 +41,7 @@ def compare_step_rates(env_id: str = "mshuman/Walk-v0", steps: int = 500, seed: 
     done_steps = episodes = 0
     same = True
     env.reset(seed=seed)
+    exo = getattr(u, "_motors", None)  # the exo env also drives its motors (PID); raw leaves them idle
 
     def timed(n_steps):
         """One episode of the env, then its replay by the raw loop: (steps, env s, raw s, same final state)."""
@@ -57,13 +58,12 @@ def compare_step_rates(env_id: str = "mshuman/Walk-v0", steps: int = 500, seed: 
         env_s = time.perf_counter() - start
         mujoco.mj_setState(m, raw, state, spec)
         mujoco.mj_forward(m, raw)
-        exo = getattr(u, "_motors", None)
         start = time.perf_counter()
         for a in actions[:n]:
             raw.ctrl[rows] = a
             mujoco.mj_step(m, raw, nstep=k)
         raw_s = time.perf_counter() - start
-        if exo is not None:  # the exo env also drives its motors (PID); raw leaves them idle: not comparable
+        if exo is not None:  # not comparable
             agree = None
         else:
             agree = True if info["diverged"] else bool(np.allclose(raw.qpos, u.data.qpos, atol=1e-9))

@@ -281,7 +281,7 @@ def _process_results(todo: list, jobs: int, deadline: float | None = None) -> It
     alone (``kill``, a scheduler) is passed on to them as SIGINT, once."""
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"), initializer=_ignore_interrupts)
     futures = {}
-    with _sigterm_interrupts():
+    with _signals_interrupt():
         try:
             from concurrent.futures import FIRST_COMPLETED, wait
 
@@ -319,7 +319,7 @@ def _terminal_interrupted_group() -> bool:
 
 
 @contextlib.contextmanager
-def _sigterm_interrupts():
+def _signals_interrupt():
     """SIGTERM raises KeyboardInterrupt in the main thread inside the block, as SIGINT does, also where SIGINT
     came ignored (a command started with ``&`` by a script inherits it so, and Python then installs no handler
     of its own): ``kill -INT`` stops a background grid as ``mshuman train`` stops."""
