@@ -58,9 +58,10 @@ def test_observation_kernel_is_the_documented_map_bit_for_bit(fixture, request):
     tq, tv = u.reference.qpos(0.4), u.reference.qvel(0.4)
     obs, clipped = norm.fill(u.data, 0.37, tq, tv)
     expected = _observation_formula(u.data, 0.37, tq, tv, norm.map, norm.size)
-    assert clipped == int(np.count_nonzero(np.abs(expected) > norm.clip)) > 0  # the fast dofs clip
+    # counted after the one rounding to float32; the fast dofs clip
+    assert clipped == int(np.count_nonzero(np.abs(expected.astype(np.float32)) > norm.clip)) > 0
     np.testing.assert_array_equal(obs, np.clip(expected, -norm.clip, norm.clip).astype(np.float32))
-    np.testing.assert_array_equal(norm.buffer, np.clip(expected, -norm.clip, norm.clip))
+    assert obs.dtype == np.float32 and norm.last is obs
 
 
 def test_observation_kernel_clips_and_repairs(walk_myo):
@@ -201,7 +202,7 @@ def test_step_readout_is_the_documented_errors_fall_test_and_observation(fixture
     obs = np.empty(norm.size, np.float32)
 
     def readout(bad_before=0):
-        return step_readout(u._mem, u._layout, u._ints, u._floats, counts, table, norm.buffer, obs, bad_before, row)
+        return step_readout(u._mem, u._layout, u._ints, u._floats, counts, table, obs, bad_before, row)
 
     out = readout()
     assert (out.diverged, out.bad_warnings, out.phase) == (False, 0, phase)
@@ -223,9 +224,17 @@ def test_step_readout_is_the_documented_errors_fall_test_and_observation(fixture
     term = u.config.termination
     assert out.fell == (pelvis < term.fall_height_fraction * ref_pelvis or expected["joint_rms"] > term.max_tracking_rms)
     formula = _observation_formula(d, phase, tq, tv, norm.map, norm.size)
-    assert out.clipped_observations == int(np.count_nonzero(np.abs(formula) > norm.clip))
+    assert out.clipped_observations == int(np.count_nonzero(np.abs(formula.astype(np.float32)) > norm.clip))
     np.testing.assert_array_equal(obs, np.clip(formula, -norm.clip, norm.clip).astype(np.float32))
     layout = u._layout[0]
+    assert (layout["muscle_first"], layout["act_first"]) == (norm.map.muscle_rows.start, norm.map.act_rows.start)
+    viewed = obs.copy()
+    layout["muscle_first"] = layout["act_first"] = -1  # the muscles' rows gathered instead of viewed
+    try:
+        assert readout().clipped_observations == out.clipped_observations
+        np.testing.assert_array_equal(obs, viewed)
+    finally:
+        layout["muscle_first"], layout["act_first"] = norm.map.muscle_rows.start, norm.map.act_rows.start
     saved = float(layout["max_rms"])
     layout["max_rms"] = 0.5 * expected["joint_rms"]  # the fall test reads the layout's threshold
     try:
@@ -271,7 +280,8 @@ def test_the_formulas_written_once_agree_uncompiled_compiled_and_in_torch(walk_m
         assert np.allclose([float(x[k]) for x in tsums], compiled.tracking_sums(q, v, qref, vref, *args), rtol=1e-12)
     # the observation, three ways
     tq, tv = u.reference.qpos(0.2), u.reference.qvel(0.2)
-    fields = (d.qpos, d.qvel, d.actuator_force, d.actuator_length, d.actuator_velocity, d.act, tq, tv)
+    fields = (d.qpos, d.qvel, *norm.map.muscle_fields(d.actuator_force, d.actuator_length, d.actuator_velocity,
+                                                      d.act), tq, tv)
     buf_a, buf_b = np.zeros(norm.size), np.zeros(norm.size)
     n_a = plain.observation(buf_a, np.full(1, 0.3), *fields, *norm.arguments, np.zeros(1, bool))
     n_b = compiled.observation(buf_b, np.full(1, 0.3), *fields, *norm.arguments, np.zeros(1, bool))

@@ -570,12 +570,9 @@ class MuscleEnv(gym.Env):
         against the reference now, the fall test, and the observation with the next reference row as targets
         (repaired when diverged). Returns the :class:`~mshuman.envs.kernels.Readout` and the observation."""
         i = self._table_row(self._steps)
-        ob = self.obs_normaliser
-        if self._has_task_observation:
-            ob.write_task(self._task_observation())
-        obs = ob.last = np.empty(ob.size, np.float32)
+        obs = self.obs_normaliser.new_observation(self._task_observation() if self._has_task_observation else None)
         return step_readout(self._mem, self._layout, self._ints, self._floats, self._bad_counts, self._table,
-                            ob.buffer, obs, self._bad_warnings, i), obs
+                            obs, self._bad_warnings, i), obs
 
     def _physics(self) -> None:
         """``frame_skip`` MuJoCo steps (with the root harness: the harness's wrench set before each one)."""

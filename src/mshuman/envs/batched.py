@@ -187,6 +187,7 @@ class WalkTerms:
         self._obs_arguments = tuple(
             (idx(a) if a.dtype == np.int64 else const(a)) if isinstance(a, np.ndarray) else a
             for a in omap.arguments())
+        self._muscle_rows, self._act_rows = idx(omap.muscle_rows), idx(omap.act_rows)
 
     # ---- errors, reward, termination ---------------------------------------------------------------
     def errors(self, qpos: torch.Tensor, qvel: torch.Tensor, qref: torch.Tensor, vref: torch.Tensor) -> dict:
@@ -222,9 +223,10 @@ class WalkTerms:
         """
         out = torch.zeros(len(phase), self.size, dtype=self.dtype, device=self.device) if out is None else out
         repair = (torch.zeros(len(phase), dtype=torch.bool, device=self.device) if repair is None else repair)[:, None]
-        clipped = _TORCH.observation(out, phase.to(self.dtype)[:, None], s.qpos, s.qvel, s.actuator_force,
-                                     s.actuator_length, s.actuator_velocity, s.act, target_qpos, target_qvel,
-                                     *self._obs_arguments, repair)
+        rows = self._muscle_rows
+        clipped = _TORCH.observation(out, phase.to(self.dtype)[:, None], s.qpos, s.qvel, s.actuator_force[:, rows],
+                                     s.actuator_length[:, rows], s.actuator_velocity[:, rows], s.act[:, self._act_rows],
+                                     target_qpos, target_qvel, *self._obs_arguments, repair)
         return (out if out.dtype == torch.float32 else out.to(torch.float32)), clipped
 
 

@@ -72,10 +72,14 @@ MEM_FIELDS = ("qpos", "qvel", "qacc", "act", "actuator_force", "actuator_length"
 INT_ARRAYS = ("tracked_q", "tracked_v", "concerned_q", "root_horizontal", "qpos_columns", "muscle_rows", "act_rows")
 FLOAT_ARRAYS = ("q_offset", "q_inv", "v_inv", "force_scale", "length_scale", "length_offset", "velocity_scale")
 INT_SCALARS = ("nq", "nv", "na", "nu", "root_quat", "root_vertical")
+# set by pack_step from muscle_rows and act_rows: the observed muscles' first row in the actuator fields and
+# in ``act`` where their rows are contiguous (step_readout reads them as views), else -1 (gathered)
+ROW_STARTS = {"muscle_first": "muscle_rows", "act_first": "act_rows"}
 FLOAT_SCALARS = ("root_inv", "clip", "max_qvel_sq", "height_offset", "fall_fraction", "max_rms", "n_q", "n_v",
                  "n_concerned")
 # one record: each MjData field's offset in the view, the int and float scalars, each packed array's (start, stop)
-STEP_LAYOUT = np.dtype([*((f"{name}_at", np.int64) for name in MEM_FIELDS), *((n, np.int64) for n in INT_SCALARS),
+STEP_LAYOUT = np.dtype([*((f"{name}_at", np.int64) for name in MEM_FIELDS),
+                        *((n, np.int64) for n in INT_SCALARS + tuple(ROW_STARTS)),
                         *((n, np.float64) for n in FLOAT_SCALARS),
                         *((name, np.int64, (2,)) for name in INT_ARRAYS + FLOAT_ARRAYS)])
 
@@ -139,6 +143,10 @@ def pack_step(data, int_scalars: dict, float_scalars: dict, int_arrays: dict, fl
         rec[name] = int_scalars[name]
     for name in FLOAT_SCALARS:
         rec[name] = float_scalars[name]
+    for name, rows in ROW_STARTS.items():
+        rows = np.asarray(int_arrays[rows], dtype=np.int64)
+        contiguous = rows.size > 0 and np.array_equal(rows, np.arange(rows[0], rows[0] + rows.size))
+        rec[name] = rows[0] if contiguous else -1
 
     def pack(arrays, names, dtype):
         parts, start = [], 0
@@ -153,12 +161,12 @@ def pack_step(data, int_scalars: dict, float_scalars: dict, int_arrays: dict, fl
 
 
 @_jit
-def step_readout(mem, layout, ints, floats, bad_counts, table, buf, obs, bad_before, row):
+def step_readout(mem, layout, ints, floats, bad_counts, table, obs, bad_before, row):
     """Everything a step reads once ``mj_step`` has run, in one call with its arguments packed: the divergence
     test (the bad-state warning counters ``bad_counts`` summed against their total before the step,
     ``bad_before``, then ``unstable``), unless diverged the tracking sums against row ``row`` of the reference
     table, their summary and the fall test, and the observation with row ``row + 1`` as targets (repaired when
-    diverged; into ``buf``, whose task entries the caller wrote, and as float32 into ``obs``).
+    diverged) into the float32 ``obs``, whose task entries the caller wrote.
     ``mem``, ``layout``, ``ints``, ``floats``: :func:`pack_step`; ``table``: rows of (q^r, q̇^r, phase in
     cycles). Returns a :class:`Readout`."""
     c = layout[0]
@@ -179,18 +187,28 @@ def step_readout(mem, layout, ints, floats, bad_counts, table, buf, obs, bad_bef
                                               ints[c.concerned_q[0]:c.concerned_q[1]], root_horizontal,
                                               c.root_quat)
         jmax = joint_max(qpos, ref_q, tracked_q)
+    # the observed muscles' rows: views of MjData's fields where contiguous (no copy), else gathered
+    m = c.muscle_rows[1] - c.muscle_rows[0]
+    if c.muscle_first >= 0:
+        f0, l0, v0 = c.actuator_force_at + c.muscle_first, c.actuator_length_at + c.muscle_first, \
+            c.actuator_velocity_at + c.muscle_first
+        force, length, velocity = mem[f0:f0 + m], mem[l0:l0 + m], mem[v0:v0 + m]
+    else:
+        rows = ints[c.muscle_rows[0]:c.muscle_rows[1]]
+        force = mem[c.actuator_force_at:c.actuator_force_at + c.nu][rows]
+        length = mem[c.actuator_length_at:c.actuator_length_at + c.nu][rows]
+        velocity = mem[c.actuator_velocity_at:c.actuator_velocity_at + c.nu][rows]
+    if c.act_first >= 0:
+        act = mem[c.act_at + c.act_first:c.act_at + c.act_first + m]
+    else:
+        act = mem[c.act_at:c.act_at + c.na][ints[c.act_rows[0]:c.act_rows[1]]]
     clipped = observation(
-        buf, table[row, nq + nv:nq + nv + 1], qpos, qvel, mem[c.actuator_force_at:c.actuator_force_at + c.nu],
-        mem[c.actuator_length_at:c.actuator_length_at + c.nu],
-        mem[c.actuator_velocity_at:c.actuator_velocity_at + c.nu], mem[c.act_at:c.act_at + c.na],
+        obs, table[row, nq + nv:nq + nv + 1], qpos, qvel, force, length, velocity, act,
         table[row + 1, :nq], table[row + 1, nq:nq + nv], ints[c.qpos_columns[0]:c.qpos_columns[1]],
         floats[c.q_offset[0]:c.q_offset[1]], floats[c.q_inv[0]:c.q_inv[1]], floats[c.v_inv[0]:c.v_inv[1]],
-        ints[c.muscle_rows[0]:c.muscle_rows[1]], ints[c.act_rows[0]:c.act_rows[1]],
         floats[c.force_scale[0]:c.force_scale[1]], floats[c.length_scale[0]:c.length_scale[1]],
         floats[c.length_offset[0]:c.length_offset[1]], floats[c.velocity_scale[0]:c.velocity_scale[1]],
         root_horizontal, c.root_inv, c.clip, np.full(1, diverged))
-    for j in range(buf.size):
-        obs[j] = buf[j]
     if diverged:
         return Readout(True, bad, False, clipped, phase,
                        TrackingErrors(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
@@ -201,6 +219,6 @@ def step_readout(mem, layout, ints, floats, bad_counts, table, buf, obs, bad_bef
                                   offset))
 
 
-__all__ = ["ERROR_KEYS", "STEP_LAYOUT", "Readout", "TrackingErrors", "clip_excitation", "fell", "joint_max",
+__all__ = ["ERROR_KEYS", "ROW_STARTS", "STEP_LAYOUT", "Readout", "TrackingErrors", "clip_excitation", "fell", "joint_max",
            "mjdata_view", "observation", "pack_step", "step_readout", "summary", "tracking_sums",
            "unstable"]

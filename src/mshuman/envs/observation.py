@@ -129,9 +129,7 @@ class ObservationNormaliser:
             self.layout[name] = slice(start, start + size)
             start += size
         self.size = start
-        self.buffer = np.zeros(self.size)
         self.last = np.zeros(self.size, dtype=np.float32)
-        self._views = {name: self.buffer[s] for name, s in self.layout.items()}
         # the same constants, public, for the batched backend (mshuman.envs.task_core.ObservationMap)
         self.map = ObservationMap(
             qpos_columns=self.qpos_columns, root_horizontal=self.root_horizontal, q_offset=self._q_offset,
@@ -142,28 +140,29 @@ class ObservationNormaliser:
 
     def fill(self, data: mujoco.MjData, phase: float, target_qpos: np.ndarray, target_qvel: np.ndarray,
              task: dict[str, np.ndarray] | None = None, repair: bool = False) -> tuple[np.ndarray, int]:
-        """The normalised observation (float32, a new array) and how many entries were clipped to ±10.
+        """The normalised observation (float32, a new array, kept as :attr:`last`) and how many entries were
+        clipped to ±10.
 
         ``repair`` replaces non-finite values by 0 (used after a divergence, so the last observation stays
         usable by a learner). The env's step writes the same observation in its compiled readout
-        (:func:`mshuman.envs.kernels.step_readout`, after :meth:`write_task`).
+        (:func:`mshuman.envs.kernels.step_readout`, into the array of :meth:`new_observation`).
         """
-        self.write_task(task)
-        clipped = observation(self.buffer, np.full(1, phase), data.qpos, data.qvel, data.actuator_force,
-                              data.actuator_length, data.actuator_velocity, data.act, target_qpos, target_qvel,
-                              *self.arguments, np.full(1, repair))
-        return self.publish(), int(clipped)
+        obs = self.new_observation(task)
+        clipped = observation(obs, np.full(1, phase), data.qpos, data.qvel,
+                              *self.map.muscle_fields(data.actuator_force, data.actuator_length,
+                                                      data.actuator_velocity, data.act),
+                              target_qpos, target_qvel, *self.arguments, np.full(1, repair))
+        return obs, int(clipped)
 
-    def write_task(self, task: dict[str, np.ndarray] | None) -> None:
-        """Write the task entries (raw values, scaled here) into the buffer; the kernel clips them with the rest."""
+    def new_observation(self, task: dict[str, np.ndarray] | None = None) -> np.ndarray:
+        """A new float32 observation, kept as :attr:`last`, with the task entries written (raw values, scaled
+        here, rounded once to float32; the observation's clip covers them with the rest) and the rest left
+        for the observation formula."""
+        obs = self.last = np.empty(self.size, np.float32)
         if task:
             for name, value in task.items():
-                np.multiply(value, self._task_inv[name], out=self._views[name])
-
-    def publish(self) -> np.ndarray:
-        """The buffer as the step's observation: a new float32 array, kept as :attr:`last`."""
-        self.last = self.buffer.astype(np.float32)
-        return self.last
+                np.multiply(value, self._task_inv[name], out=obs[self.layout[name]])
+        return obs
 
     def as_dict(self, obs: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Named parts of an observation (default: the last one), as copies."""

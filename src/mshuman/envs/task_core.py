@@ -51,8 +51,10 @@ class TrackingLayout:
 class ObservationMap:
     """The constants of the observation's fixed linear map, part by part (``ObservationNormaliser.map``):
     joint positions ``(q[qpos_columns] - q_offset) * q_inv``, velocities ``q̇ * v_inv``, muscle force
-    ``f[muscle_rows] * force_scale``, length ``l * length_scale + length_offset``, velocity
-    ``v * velocity_scale``, activation ``act[act_rows]``, the root offset ``Δxy * root_inv``; clipped to ±clip."""
+    ``f[muscle_rows] * force_scale``, length ``l[muscle_rows] * length_scale + length_offset``, velocity
+    ``v[muscle_rows] * velocity_scale``, activation ``act[act_rows]``, the root offset ``Δxy * root_inv``;
+    clipped to ±clip. The muscle rows are selected by the caller (:meth:`muscle_fields`; the CPU env's compiled
+    step reads them as a view where they are contiguous), the rest by :func:`task_arithmetic`'s ``observation``."""
 
     qpos_columns: np.ndarray
     root_horizontal: np.ndarray
@@ -71,9 +73,16 @@ class ObservationMap:
     def arguments(self) -> tuple:
         """The map's constants in the order of :func:`task_arithmetic`'s ``observation`` after its state
         arguments (index arrays as int64)."""
-        return (index_array(self.qpos_columns), self.q_offset, self.q_inv, self.v_inv, index_array(self.muscle_rows),
-                index_array(self.act_rows), self.force_scale, self.length_scale, self.length_offset,
-                self.velocity_scale, index_array(self.root_horizontal), float(self.root_inv), float(self.clip))
+        return (index_array(self.qpos_columns), self.q_offset, self.q_inv, self.v_inv, self.force_scale,
+                self.length_scale, self.length_offset, self.velocity_scale, index_array(self.root_horizontal),
+                float(self.root_inv), float(self.clip))
+
+    def muscle_fields(self, force, length, velocity, act) -> tuple:
+        """The observed muscles' rows of MjData's ``actuator_force``, ``actuator_length``,
+        ``actuator_velocity`` (``muscle_rows``) and ``act`` (``act_rows``), over the last axis: views where the
+        rows are a slice. ``observation``'s four muscle arguments."""
+        rows, act_rows = self.muscle_rows, self.act_rows
+        return force[..., rows], length[..., rows], velocity[..., rows], act[..., act_rows]
 
 
 class TaskArithmetic(NamedTuple):
@@ -148,15 +157,19 @@ def task_arithmetic(xp, jit: Callable = _plain) -> TaskArithmetic:
 
     @jit
     def observation(out, phase, qpos, qvel, force, length, velocity, act, target_q, target_v, qpos_columns,
-                    q_offset, q_inv, v_inv, muscle_rows, act_rows, force_scale, length_scale, length_offset,
-                    velocity_scale, root_horizontal, root_inv, clip, repair):
+                    q_offset, q_inv, v_inv, force_scale, length_scale, length_offset, velocity_scale,
+                    root_horizontal, root_inv, clip, repair):
         """Write the observation into ``out`` (…, size): its standard parts (``ObservationMap``, from the
         state, the gait ``phase`` (…, 1) in cycles and the targets) in the layout of
         :class:`~mshuman.envs.observation.ObservationNormaliser`, the task entries after them left as the
         caller wrote them; then, over all of ``out``, non-finite values replaced by 0 / ±clip where ``repair``
-        (…, 1) is set, and everything clipped to ±clip. Returns the entries clipped (…)."""
+        (…, 1) is set, and everything clipped to ±clip. ``force``, ``length``, ``velocity`` and ``act`` are the
+        observed muscles' own rows (:meth:`ObservationMap.muscle_fields`). Each part is computed in the
+        state's precision and stored in ``out``'s: a float32 ``out`` holds the float64 formula's values
+        rounded once, and the clip then counts the entries beyond ±clip after that rounding. Returns the
+        entries clipped (…)."""
         angle = 2.0 * math.pi * phase
-        a, v, m, r = qpos_columns.shape[0], v_inv.shape[0], muscle_rows.shape[0], act_rows.shape[0]
+        a, v, m, r = qpos_columns.shape[0], v_inv.shape[0], force_scale.shape[0], act.shape[-1]
         # each part straight into its place (its temporary freed before the next is made)
         out[..., 0:1] = xp.sin(angle)
         out[..., 1:2] = xp.cos(angle)
@@ -165,13 +178,13 @@ def task_arithmetic(xp, jit: Callable = _plain) -> TaskArithmetic:
         k += a
         out[..., k:k + v] = qvel * v_inv
         k += v
-        out[..., k:k + m] = force[..., muscle_rows] * force_scale
+        out[..., k:k + m] = force * force_scale
         k += m
-        out[..., k:k + m] = length[..., muscle_rows] * length_scale + length_offset
+        out[..., k:k + m] = length * length_scale + length_offset
         k += m
-        out[..., k:k + m] = velocity[..., muscle_rows] * velocity_scale
+        out[..., k:k + m] = velocity * velocity_scale
         k += m
-        out[..., k:k + r] = act[..., act_rows]
+        out[..., k:k + r] = act
         k += r
         out[..., k:k + a] = (target_q[..., qpos_columns] - q_offset) * q_inv
         k += a
