@@ -5,7 +5,7 @@ walking reference, and does everything the tasks share: actions (muscle excitati
 observation (:mod:`mshuman.envs.observation`), tracking errors, termination, divergence handling and
 rendering. A task subclass sets its variant and config class and writes its reward (:mod:`mshuman.envs.rewards`).
 
-Everything the step loop needs (index arrays, normalisation constants, buffers, a view of MjData's buffer) is
+Everything the step loop needs (index arrays, normalisation constants, a view of MjData's buffer) is
 prepared once in ``__init__`` and packed for the compiled kernels (:mod:`mshuman.envs.kernels`); the reference
 is a table of q^r, q̇^r and the phase at 64 control times, evaluated at once. Every task steps on one path
 (:meth:`MuscleEnv.step`): the excitations clipped into the controls, the task's hook before the physics

@@ -83,7 +83,7 @@ def qvel_normalisation(model: mujoco.MjModel, scales: ObservationScales) -> np.n
 
 
 class ObservationNormaliser:
-    """Writes the normalised observation into one preallocated buffer (layout in the module docstring).
+    """Writes the normalised observation into a new float32 array per observation (layout in the module docstring).
 
     Args:
         model: the compiled model.
