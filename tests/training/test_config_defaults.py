@@ -4,6 +4,7 @@ the runs of docs/table1 were made with): a run resumed across a change of defaul
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -11,7 +12,7 @@ import pytest
 
 from mshuman.envs import TASKS
 from mshuman.envs.config import MAX_TRACKING_RMS, Termination
-from mshuman.training.config import TrainConfig, preset
+from mshuman.training.config import TqcConfig, TrainConfig, preset
 from mshuman.training.methods import METHODS
 
 SNAPSHOT = json.loads((Path(__file__).resolve().parents[1] / "data" / "presets-table1.json").read_text())
@@ -30,11 +31,19 @@ def test_the_termination_has_one_default():
         assert preset(name).env_kwargs["termination"]["max_tracking_rms"] == MAX_TRACKING_RMS
 
 
+# sections added to TrainConfig since the snapshot, each at its default (a config.json without one loads with it)
+ADDED = {"tqc": dataclasses.asdict(TqcConfig())}
+
+
 @pytest.mark.parametrize("name", ["paper", "quick", "cpu-table"])
 def test_the_presets_are_unchanged(name):
     for task in TASKS:
         for method in METHODS:
-            assert preset(name, task, method).to_dict() == SNAPSHOT[f"{name}/{task}/{method}"], (name, task, method)
+            snapshot = SNAPSHOT[f"{name}/{task}/{method}"]
+            now = preset(name, task, method).to_dict()
+            assert {k: now.pop(k) for k in set(now) - set(snapshot)} == ADDED, (name, task, method)
+            assert now == snapshot, (name, task, method)
+            assert TrainConfig.from_dict(snapshot) == preset(name, task, method)
     old = {k: v for k, v in SNAPSHOT[f"{name}/walk/tsht"].items()}
     old["handover"] = {k: v for k, v in old["handover"].items() if k != "critic"}  # a config.json of before
     assert TrainConfig.from_dict(old).handover.critic == "new"  # critic: loads as it behaved, a new critic
@@ -46,4 +55,5 @@ def test_legacy_is_the_setup_of_earlier_versions():
     legacy = preset("legacy").to_dict()
     assert legacy.pop("preset") == "legacy" and old.pop("preset") == "paper"
     assert legacy.pop("env_kwargs") == {"termination": {"max_tracking_rms": 0.5}} and old.pop("env_kwargs") == {}
+    assert {k: legacy.pop(k) for k in set(legacy) - set(old)} == ADDED
     assert legacy == old

@@ -30,8 +30,10 @@ CARRY = {"handover.mode": "relabel-bc", "handover.critic": "carry"}  # critics o
 @pytest.mark.parametrize("method, envs, die_in", [("e2e", {}, "train"), ("tsht", {}, "collect"),
                                                   ("e2e", WORKERS, "train"),
                                                   ("e2e", {**WORKERS, "overlap_updates": True}, "train"),
-                                                  ("tsht", CARRY, "train")],
-                         ids=["e2e", "tsht", "e2e-workers", "e2e-overlapped-updates", "tsht-carried-critic"])
+                                                  ("tsht", CARRY, "train"),
+                                                  ("tsht", {"algo": "tqc", "handover.mode": "relabel-bc"}, "train")],
+                         ids=["e2e", "tsht", "e2e-workers", "e2e-overlapped-updates", "tsht-carried-critic",
+                              "tsht-tqc"])
 def test_resume_after_a_kill_gives_the_uninterrupted_evaluations(tmp_path, monkeypatch, method, envs, die_in):
     cfg = tiny_config("walk", method, checkpoint_freq=48, **{"eval.freq": 48}, **envs)
     whole = train(cfg, tmp_path / "whole", progress=False)

@@ -7,7 +7,7 @@ _n_updates, _excluded_save_params), training/device.py (_sample_action, _last_ob
 VecNormalize's private update and state), training/policies.py (SACPolicy.make_actor/make_critic,
 _update_features_extractor, critic_kwargs, ContinuousCritic.forward/q1_forward), training/handover.py (the
 replay buffer's sample(env=_vec_normalize_env), SAC's critic loss pieces), training/sac.py (VecNormalize
-class swap on load, set_parameters, load_from_zip_file)."""
+class swap on load, set_parameters, load_from_zip_file); sb3-contrib's TQC (the same Timed overrides, its train)."""
 
 from __future__ import annotations
 
@@ -15,6 +15,7 @@ import inspect
 
 import numpy as np
 import pytest
+from sb3_contrib import TQC
 from stable_baselines3 import SAC
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import ContinuousCritic
@@ -33,6 +34,7 @@ def _params(fn) -> list[str]:
     (OffPolicyAlgorithm, "collect_rollouts", ["env", "callback", "train_freq", "replay_buffer", "action_noise",
                                               "learning_starts", "log_interval"]),
     (SAC, "train", ["gradient_steps", "batch_size"]),
+    (TQC, "train", ["gradient_steps", "batch_size"]),
     (SACPolicy, "make_actor", ["features_extractor"]),
     (SACPolicy, "make_critic", ["features_extractor"]),
     (SACPolicy, "_update_features_extractor", ["net_kwargs", "features_extractor"]),

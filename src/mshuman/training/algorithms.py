@@ -5,10 +5,14 @@ whether it keeps a replay buffer, how large one checkpoint gets) and through the
 the model it builds (timers, the ``after_update`` hook, episode and gradient-step counts, starting new
 episodes). SB3 keeps some of those counts in private fields; :class:`Timed` reads them, and nothing else does.
 
-Today's entry is SAC (stable-baselines3's ``SAC``, off-policy: its replay buffer is saved with every
-checkpoint, incrementally, :mod:`mshuman.training.replay`). Adding an algorithm is one entry here: its SB3
-class with :class:`Timed` mixed in, a ``build`` from the config and the checkpoint size; an on-policy one
-(``off_policy=False``) keeps no replay buffer, so its checkpoints carry none.
+The entries: SAC (stable-baselines3's ``SAC``) and TQC (sb3-contrib's ``TQC``: SAC with distributional
+critics that drop their top quantiles, ``config.tqc``), both off-policy: the replay buffer is saved with every
+checkpoint, incrementally, :mod:`mshuman.training.replay`. They share ``config.sac``'s hyper-parameters and
+update schedule. What only SAC has: critics over muscle excitations (``handover.critic = carry``), the critic
+warm-up of a second stage and bfloat16 products (:mod:`mshuman.training.policies`); each entry's ``check``
+refuses a configuration that asks its algorithm for what it lacks. Adding an algorithm is one entry here: its
+SB3 class with :class:`Timed` mixed in, a ``build`` from the config, the checkpoint size and the check; an
+on-policy one (``off_policy=False``) keeps no replay buffer, so its checkpoints carry none.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from sb3_contrib import TQC
 from stable_baselines3 import SAC
 
 from mshuman.errors import MshumanError
@@ -160,34 +165,95 @@ def _mlp_params(n_in: int, hidden: list[int], n_out: int) -> int:
     return sum((a + 1) * b for a, b in zip(sizes[:-1], sizes[1:]))
 
 
+class TimedTQC(Timed, DeviceRollouts, TQC):
+    """sb3-contrib's ``TQC`` with :class:`Timed` (and the device rollouts of :class:`TimedSAC`)."""
+
+
+def _off_policy_kwargs(config, vec, budget: int) -> dict:
+    """The keywords SAC and TQC share, from ``config.sac`` and the update schedule (buffer capped at the stage's
+    budget; the warp backend's transitions in a replay buffer on the learner's device)."""
+    s = config.sac
+    train_freq, gradient_steps = config.update_schedule()
+    return dict(learning_rate=learning_rate(s), buffer_size=int(min(s.buffer_size, budget + config.n_envs)),
+                learning_starts=s.learning_starts, batch_size=s.batch_size, tau=s.tau, gamma=s.gamma,
+                train_freq=(train_freq, "step"), gradient_steps=gradient_steps, ent_coef=s.ent_coef,
+                replay_buffer_class=DeviceReplayBuffer if tensor_observations(vec) else None,
+                device=config.device, verbose=0)
+
+
 def _build_sac(config, vec, budget: int, seed: int, critic_excitations: int = 0) -> TimedSAC:
     """SAC with the run's hyper-parameters (``config.sac``; the update schedule from the per-env-step ratio);
     ``critic_excitations`` > 0: critics over that many muscle excitations (:class:`~mshuman.training.policies.
     ExcitationCritic`; the caller attaches the representation)."""
     s = config.sac
-    train_freq, gradient_steps = config.update_schedule()
-    device_buffer = tensor_observations(vec)  # the warp backend's transitions: a replay buffer on SAC's device
     excitations = {"critic_excitations": int(critic_excitations)} if critic_excitations else {}
     return TimedSAC(
-        MlpPolicy, vec, learning_rate=learning_rate(s), buffer_size=int(min(s.buffer_size, budget + config.n_envs)),
-        learning_starts=s.learning_starts, batch_size=s.batch_size, tau=s.tau, gamma=s.gamma,
-        train_freq=(train_freq, "step"), gradient_steps=gradient_steps, ent_coef=s.ent_coef,
-        replay_buffer_class=DeviceReplayBuffer if device_buffer else None,
+        MlpPolicy, vec, seed=seed, **_off_policy_kwargs(config, vec, budget),
         policy_kwargs={"net_arch": {"pi": list(s.net_arch_pi), "qf": list(s.net_arch_qf)},
-                       "matmul_dtype": s.matmul_dtype, **excitations},
-        seed=seed, device=config.device, verbose=0)
+                       "matmul_dtype": s.matmul_dtype, **excitations})
 
 
-def _sac_checkpoint_bytes(config, obs_dim: int, act_dim: int, rows: int) -> int:
-    """About how many bytes one SAC checkpoint writes (float32): the actor's weights and Adam moments, both
-    critics with their targets and moments, and ``rows`` new replay transitions (observation, next
-    observation, action, reward, done, timeout), at most the buffer's size (a snapshot of the whole ring)."""
+def _build_tqc(config, vec, budget: int, seed: int, critic_excitations: int = 0) -> TimedTQC:
+    """TQC with ``config.sac``'s hyper-parameters and ``config.tqc``'s critics (sb3-contrib's ``MlpPolicy``)."""
+    if critic_excitations:
+        raise MshumanError("TQC's critics judge the policy's actions; critics over muscle excitations "
+                           "(handover.critic = carry) are SAC's: set handover.critic=new, or algo=sac")
+    s, q = config.sac, config.tqc
+    return TimedTQC(
+        "MlpPolicy", vec, seed=seed, top_quantiles_to_drop_per_net=q.top_quantiles_to_drop_per_net,
+        **_off_policy_kwargs(config, vec, budget),
+        policy_kwargs={"net_arch": {"pi": list(s.net_arch_pi), "qf": list(s.net_arch_qf)},
+                       "n_critics": q.n_critics, "n_quantiles": q.n_quantiles})
+
+
+def _checkpoint_bytes(config, obs_dim: int, act_dim: int, rows: int, critics: int, critic_outputs: int) -> int:
+    """About how many bytes one checkpoint writes (float32): the actor's weights and Adam moments, the
+    ``critics`` critics (each ``obs + act -> net_arch_qf -> critic_outputs``) with their targets and moments, and
+    ``rows`` new replay transitions (observation, next observation, action, reward, done, timeout), at most the
+    buffer's size (a snapshot of the whole ring)."""
     s = config.sac
     rows = min(int(rows), int(s.buffer_size))
     actor = _mlp_params(obs_dim, list(s.net_arch_pi), 2 * act_dim)
-    critics = 2 * _mlp_params(obs_dim + act_dim, list(s.net_arch_qf), 1)
-    params = 3 * actor + 4 * critics  # weights and two moments; critics also their targets
+    critic = critics * _mlp_params(obs_dim + act_dim, list(s.net_arch_qf), critic_outputs)
+    params = 3 * actor + 4 * critic  # weights and two moments; critics also their targets
     return 4 * (params + int(rows) * (2 * obs_dim + act_dim + 3))
+
+
+def _sac_checkpoint_bytes(config, obs_dim: int, act_dim: int, rows: int) -> int:
+    """:func:`_checkpoint_bytes` of SAC's two critics of one output each."""
+    return _checkpoint_bytes(config, obs_dim, act_dim, rows, critics=2, critic_outputs=1)
+
+
+def _tqc_checkpoint_bytes(config, obs_dim: int, act_dim: int, rows: int) -> int:
+    """:func:`_checkpoint_bytes` of TQC's ``tqc.n_critics`` critics of ``tqc.n_quantiles`` outputs."""
+    return _checkpoint_bytes(config, obs_dim, act_dim, rows, critics=config.tqc.n_critics,
+                             critic_outputs=config.tqc.n_quantiles)
+
+
+def _check_sac(config) -> None:
+    """Nothing SAC lacks (its own settings are checked with the config's)."""
+
+
+def _check_tqc(config) -> None:
+    """What a TQC run cannot have: SAC's bfloat16 products, critics over excitations or the critic warm-up of a
+    second stage (both SAC's critic loss), and more quantiles dropped than each critic has."""
+    from mshuman.training.methods import METHODS
+
+    q = config.tqc
+    if q.top_quantiles_to_drop_per_net >= q.n_quantiles:
+        raise MshumanError(f"tqc.top_quantiles_to_drop_per_net = {q.top_quantiles_to_drop_per_net} leaves no quantile "
+                           f"of tqc.n_quantiles = {q.n_quantiles}: drop fewer than each critic has")
+    if config.sac.matmul_dtype != "float32":
+        raise MshumanError(f"sac.matmul_dtype = {config.sac.matmul_dtype} applies to SAC's networks "
+                           "(mshuman.training.policies); TQC's are sb3-contrib's: set sac.matmul_dtype=float32 with algo=tqc")
+    if METHODS[config.method].two_stage:
+        if config.handover.critic == "carry":
+            raise MshumanError(f"handover.critic = carry gives both stages of {config.method} critics over muscle "
+                               "excitations, which only SAC has: set handover.critic=new with algo=tqc (the recording "
+                               "and the cloned actor still carry over), or algo=sac")
+        if config.handover.mode != "fresh" and config.handover.critic_warmup:
+            raise MshumanError("handover.critic_warmup fits the second stage's critic with SAC's loss: set "
+                               "handover.critic_warmup=0 with algo=tqc, or algo=sac")
 
 
 @dataclass(frozen=True)
@@ -199,6 +265,7 @@ class Algorithm:
     off_policy: bool  # keeps a replay buffer, saved with every checkpoint
     build: Callable  # (config, vec_env, stage budget, seed, critic_excitations=0) -> model
     checkpoint_bytes: Callable  # (config, obs_dim, act_dim, new transitions) -> bytes one checkpoint writes
+    check: Callable  # (config) -> None, or MshumanError for what this algorithm cannot do
 
     def load(self, path: str | Path, **kwargs):
         """``model_class.load(path, **kwargs)``; a missing, damaged or foreign file is one :class:`MshumanError`
@@ -216,7 +283,10 @@ class Algorithm:
 
 
 ALGORITHMS: dict[str, Algorithm] = {
-    "sac": Algorithm("sac", TimedSAC, off_policy=True, build=_build_sac, checkpoint_bytes=_sac_checkpoint_bytes),
+    "sac": Algorithm("sac", TimedSAC, off_policy=True, build=_build_sac, checkpoint_bytes=_sac_checkpoint_bytes,
+                     check=_check_sac),
+    "tqc": Algorithm("tqc", TimedTQC, off_policy=True, build=_build_tqc, checkpoint_bytes=_tqc_checkpoint_bytes,
+                     check=_check_tqc),
 }
 
 
@@ -232,4 +302,4 @@ def load_model_file(path: str | Path, algo: str = "sac", **kwargs):
     return algorithm(algo).load(path, **kwargs)
 
 
-__all__ = ["ALGORITHMS", "Algorithm", "Timed", "TimedSAC", "algorithm", "load_model_file"]
+__all__ = ["ALGORITHMS", "Algorithm", "Timed", "TimedSAC", "TimedTQC", "algorithm", "load_model_file"]

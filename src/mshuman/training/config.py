@@ -96,6 +96,19 @@ class SacConfig:
 
 
 @dataclass
+class TqcConfig:
+    """TQC's own settings (sb3-contrib's names and defaults; used with ``algo = "tqc"``): each critic predicts
+    ``n_quantiles`` quantiles of the return, and the target drops the ``top_quantiles_to_drop_per_net`` highest of
+    each critic's (the overestimation control of Kuznetsov et al. 2020, whose paper runs 5 critics). Everything
+    else (networks, learning rate, buffer, batch, tau, gamma, entropy coefficient, updates per env step) is
+    ``sac``'s."""
+
+    n_critics: int = 2
+    n_quantiles: int = 25
+    top_quantiles_to_drop_per_net: int = 2
+
+
+@dataclass
 class LatentConfig:
     """The fitted encoder-decoder of the second stage (:mod:`mshuman.actions.latent`)."""
 
@@ -155,7 +168,7 @@ class TrainConfig:
 
     task: str = "walk"  # walk | exo | prosthetic
     method: str = "tsht"  # tsht | e2e | sar | sar-ours (mshuman.training.methods)
-    algo: str = "sac"  # learning algorithm of every stage (mshuman.training.algorithms.ALGORITHMS)
+    algo: str = "sac"  # learning algorithm of every stage: sac | tqc (mshuman.training.algorithms.ALGORITHMS)
     preset: str = "paper"
     collect_steps: int = 15_000_000  # M: first stage (e2e trains one stage of M + N)
     train_steps: int = 20_000_000  # N: second stage
@@ -183,6 +196,7 @@ class TrainConfig:
     normalize_obs: bool = True  # running mean/std observation normalisation (SB3 VecNormalize), per stage
     normalize_clip: float = 10.0  # VecNormalize's clip of the normalised observation
     sac: SacConfig = field(default_factory=SacConfig)
+    tqc: TqcConfig = field(default_factory=TqcConfig)  # algo = tqc only
     latent: LatentConfig = field(default_factory=LatentConfig)
     record: RecordConfig = field(default_factory=RecordConfig)
     handover: HandoverConfig = field(default_factory=HandoverConfig)
@@ -278,11 +292,11 @@ class TrainConfig:
         if not valid_ent_coef(self.sac.ent_coef):
             raise MshumanError(f"sac.ent_coef must be auto, auto_X (learnt from X > 0, e.g. auto_0.1) or a fixed "
                                f"number > 0, got {self.sac.ent_coef!r}")
-        from mshuman.training.algorithms import algorithm
-
-        algorithm(self.algo)
         if self.method not in METHODS:
             raise MshumanError(f"unknown method {self.method!r}; choose one of {', '.join(METHODS)}")
+        from mshuman.training.algorithms import algorithm
+
+        algorithm(self.algo).check(self)
         if self.latent.kind not in LATENT_KINDS:
             raise MshumanError(f"unknown latent kind {self.latent.kind!r}; choose one of {', '.join(LATENT_KINDS)}")
         if self.method in ("sar", "sar-ours") and self.latent.kind != "pca-ica":
@@ -341,6 +355,7 @@ BOUNDS: dict[str, dict[str, tuple]] = {
     "SacConfig": {"learning_rate": POSITIVE, "buffer_size": AT_LEAST_ONE, "learning_starts": NON_NEGATIVE,
                   "batch_size": AT_LEAST_ONE, "tau": (0.0, 1.0, True, False), "gamma": FRACTION,
                   "train_freq": AT_LEAST_ONE, "env_steps_per_update": AT_LEAST_ONE},
+    "TqcConfig": {"n_critics": AT_LEAST_ONE, "n_quantiles": AT_LEAST_ONE, "top_quantiles_to_drop_per_net": NON_NEGATIVE},
     "LatentConfig": {"dim": AT_LEAST_ONE, "holdout_fraction": (0.0, 1.0, False, True), "ica_max_iter": AT_LEAST_ONE,
                      "ica_tol": POSITIVE, "ae_lr": POSITIVE, "ae_batch_size": AT_LEAST_ONE,
                      "ae_max_epochs": AT_LEAST_ONE, "ae_patience": AT_LEAST_ONE,
