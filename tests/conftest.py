@@ -1,4 +1,6 @@
-"""Shared fixtures. MS-Human-700 tests need ``$MSHUMAN_HOME`` (CI points it at ../shared); they skip otherwise.
+"""Shared fixtures. MS-Human-700 tests need ``$MSHUMAN_HOME`` (CI points it at ../shared; unset, it is set here
+to the ``shared/`` beside the checkout when that holds the model, so that the code under test finds what the
+fixtures found); they skip otherwise.
 Tests that draw images ask for ``offscreen``: they skip, saying what to install, where offscreen rendering is
 unavailable (no EGL/Mesa libraries; README, "Install")."""
 
@@ -10,6 +12,8 @@ from pathlib import Path
 import pytest
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
+if not os.environ.get("MSHUMAN_HOME") and (SHARED / "models" / "ms_human_700" / "MS-Human-700.xml").is_file():
+    os.environ["MSHUMAN_HOME"] = str(SHARED / "models" / "ms_human_700")
 
 
 @pytest.fixture(scope="session")

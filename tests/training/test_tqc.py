@@ -44,11 +44,15 @@ def test_the_same_settings_pass_with_the_critics_new_and_a_one_stage_method_need
         apply_overrides(preset("quick"), {"algo": "ppo"}).validate()
 
 
-def test_train_refuses_carry_with_tqc_in_one_line_and_makes_no_run(tmp_path, capsys):
+@pytest.mark.parametrize("argv, message", [(["--algo", "tqc"], "handover.critic=new"),
+                                           (["--set", "algo=tqc"], "handover.critic=new"),
+                                           (["--algo", "ppo"], "unknown algo 'ppo'; choose one of sac, tqc"),
+                                           (["--algo", "tqc", "--set", "algo=sac"], "algo is given as an option")])
+def test_train_refuses_what_tqc_cannot_do_in_one_line_and_makes_no_run(tmp_path, capsys, argv, message):
     out = tmp_path / "run"
-    assert main(["train", "--preset", "cpu-table", "--set", "algo=tqc", "--out", str(out), "--no-progress"]) == 2
+    assert main(["train", "--preset", "cpu-table", *argv, "--out", str(out), "--no-progress"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "handover.critic=new" in err[0] and not out.exists()
+    assert len(err) == 1 and message in err[0] and not out.exists()
 
 
 def test_a_two_stage_tqc_run_trains_both_stages_and_its_models_load_as_tqc(tmp_path):

@@ -30,6 +30,8 @@ def register(sub) -> None:
     p.add_argument("--train-steps", type=int, default=None, metavar="N", help="second-stage env steps")
     p.add_argument("--latent-dim", type=int, default=None, metavar="D", help="latent dimension d (paper: 50)")
     p.add_argument("--latent", default=None, choices=list(LATENT_KINDS), help="tsht's encoder-decoder")
+    p.add_argument("--algo", default=None, help="learning algorithm of every stage: sac (the preset's) or tqc "
+                   "(sb3-contrib's TQC; tqc.* settings, docs/training.md)")
     add_model_options(p, variant=False)
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--n-envs", type=int, default=None, metavar="K", help="parallel environments")
@@ -160,7 +162,7 @@ def _overrides(args) -> dict:
     explicit = parse_assignments(list(args.set))
     options = {}
     for opt, key in (("collect_steps", "collect_steps"), ("train_steps", "train_steps"),
-                     ("latent_dim", "latent.dim"), ("latent", "latent.kind"), ("seed", "seed"),
+                     ("latent_dim", "latent.dim"), ("latent", "latent.kind"), ("algo", "algo"), ("seed", "seed"),
                      ("n_envs", "n_envs"), ("workers", "n_workers"), ("device", "device"), ("train_freq", "sac.train_freq"),
                      ("gradient_steps", "sac.gradient_steps"), ("model", "model"), ("model_file", "model_file"),
                      ("model_dir", "model_dir")):
