@@ -4,6 +4,7 @@ SAC can do is refused before a run starts, naming the setting to change."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 from training_helpers import tiny_config
 
@@ -64,3 +65,8 @@ def test_a_two_stage_tqc_run_trains_both_stages_and_its_models_load_as_tqc(tmp_p
         model = load_model_file(tmp_path / "run" / stage / "model.zip", "tqc", device="cpu")
         assert isinstance(model, TimedTQC) and model.top_quantiles_to_drop_per_net == 1
         assert model.critic.quantiles_total == 7 * 2 and model.gradient_steps_done > 0
+        # a model that only acts gets a one-row replay buffer, and acts the same
+        acting = load_model_file(tmp_path / "run" / stage / "model.zip", "tqc", acting_only=True, device="cpu")
+        assert acting.replay_buffer.buffer_size == 1 < model.replay_buffer.buffer_size
+        obs = np.random.default_rng(0).normal(size=(4, *model.observation_space.shape)).astype(np.float32)
+        np.testing.assert_array_equal(acting.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])

@@ -267,12 +267,15 @@ class Algorithm:
     checkpoint_bytes: Callable  # (config, obs_dim, act_dim, new transitions) -> bytes one checkpoint writes
     check: Callable  # (config) -> None, or MshumanError for what this algorithm cannot do
 
-    def load(self, path: str | Path, **kwargs):
+    def load(self, path: str | Path, acting_only: bool = False, **kwargs):
         """``model_class.load(path, **kwargs)``; a missing, damaged or foreign file is one :class:`MshumanError`
-        naming it."""
+        naming it. ``acting_only``: a model that only acts (evaluation, recording) gets a one-row replay buffer
+        instead of the run's (SB3 allocates it on load: 7.8 GB for the full body's 300k rows)."""
         path = Path(path)
         if not path.is_file():
             raise MshumanError(f"{path}: no such model file; give a run directory of `mshuman train`")
+        if acting_only and self.off_policy:
+            kwargs["custom_objects"] = {**kwargs.get("custom_objects", {}), "buffer_size": 1}
         try:
             return self.model_class.load(str(path), **kwargs)
         except (zipfile.BadZipFile, OSError, EOFError, KeyError, ValueError, RuntimeError, AssertionError,

@@ -408,7 +408,7 @@ def load_policy(run_dir: str | Path, stage: str | None = None, device: str = "cp
     env = load_representation(task, run.stage_dir(name) / "representation")
     from mshuman.training.algorithms import load_model_file
 
-    sac = load_model_file(model_path, config.algo, device=device)
+    sac = load_model_file(model_path, config.algo, acting_only=True, device=device)
     if sac.action_space.shape != env.action_space.shape:
         raise MshumanError(f"{model_path}: the policy acts in {sac.action_space.shape}, the representation in "
                            f"{env.action_space.shape}")

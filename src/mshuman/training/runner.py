@@ -734,7 +734,7 @@ class _Trainer:
         first = self.method.stages[0]
         t = time.perf_counter()
         env = load_representation(self.envs.eval_task(), self.representation_dir(first))
-        sac = self.algo.load(run.stage_dir(first.name) / "model.zip", device=cfg.device)
+        sac = self.algo.load(run.stage_dir(first.name) / "model.zip", acting_only=True, device=cfg.device)
         normalize = load_normalizer(run.stage_dir(first.name), cfg.normalize_obs)
         sac.set_random_seed(RECORD_SEED + 1000 * cfg.seed)  # the stochastic policy's draws: the same after a resume
         rec = record_activations(env, lambda o, det: sac.predict(normalize(o), deterministic=det)[0], cfg.record.steps,
