@@ -24,31 +24,17 @@ SIZES = (("legs e2e", 544, 100), ("full body e2e", 3140, 700), ("full body laten
 
 
 def learner(algo: str, obs_size: int, act_size: int, seed: int = 0):
-    import gymnasium as gym
-    import numpy as np
+    """The registry's ``algo`` learner of the quick recipe at these sizes, its replay buffer filled at random."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
+    from mshuman.bench.training import fill_replay, sized_env
     from mshuman.training.algorithms import ALGORITHMS
     from mshuman.training.config import apply_overrides, preset
 
-    class Sized(gym.Env):
-        observation_space = gym.spaces.Box(-10, 10, (obs_size,), np.float32)
-        action_space = gym.spaces.Box(-1, 1, (act_size,), np.float32)
-
-        def reset(self, *, seed=None, options=None):
-            return np.zeros(obs_size, np.float32), {}
-
-        def step(self, action):
-            return np.zeros(obs_size, np.float32), 0.0, False, False, {}
-
     config = apply_overrides(preset("quick", "walk", "e2e"), {"algo": algo, "n_envs": 1, "device": "cpu",
                                                               "sac.env_steps_per_update": None})
-    model = ALGORITHMS[algo].build(config, DummyVecEnv([Sized]), 10_000, seed)
-    rng = np.random.default_rng(seed)
-    obs = rng.uniform(-1, 1, (5000, 1, obs_size)).astype(np.float32)
-    for i in range(len(obs)):
-        model.replay_buffer.add(obs[i], obs[(i + 1) % len(obs)], rng.uniform(-1, 1, (1, act_size)).astype(np.float32),
-                                np.array([rng.normal()]), np.array([False]), [{}])
+    model = ALGORITHMS[algo].build(config, DummyVecEnv([lambda: sized_env(obs_size, act_size)]), 10_000, seed)
+    fill_replay(model, seed=seed)
     model._setup_learn(total_timesteps=1)
     model.train(gradient_steps=3, batch_size=model.batch_size)  # warm-up
     return model

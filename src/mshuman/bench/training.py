@@ -24,34 +24,47 @@ def _sac(env, net_arch, device: str, batch_size: int, fused: bool, buffer: int =
                buffer_size=buffer, learning_starts=0, verbose=0)
 
 
-def update_cost(obs_size: int, act_size: int, net_arch=(512, 300), device: str = "cpu", batch_size: int = 256,
-                threads: int | None = None, fused: bool = False, updates: int = 30,
-                matmul_dtype: str = "float32") -> dict:
-    """Seconds per SAC gradient step (actor + twin critics + entropy coefficient), replay filled at random;
-    ``matmul_dtype``: the hidden layers' products (``SacConfig.matmul_dtype``, :mod:`mshuman.training.policies`)."""
+def sized_env(obs_size: int, act_size: int):
+    """A stand-in env with the observation and action sizes of a task (zeros in, zeros out): enough to build a
+    learner whose update cost is to be timed."""
     import gymnasium as gym
-    import torch
 
-    if threads:
-        torch.set_num_threads(threads)
-
-    class Dummy(gym.Env):
+    class Sized(gym.Env):
         observation_space = gym.spaces.Box(-10, 10, (obs_size,), np.float32)
         action_space = gym.spaces.Box(-1, 1, (act_size,), np.float32)
 
         def reset(self, *, seed=None, options=None):
             return np.zeros(obs_size, np.float32), {}
 
-        def step(self, a):
+        def step(self, action):
             return np.zeros(obs_size, np.float32), 0.0, False, False, {}
 
-    model = _sac(Dummy(), net_arch, device, batch_size, fused, matmul_dtype=matmul_dtype)
-    rng = np.random.default_rng(0)
-    n = 5000
+    return Sized()
+
+
+def fill_replay(model, n: int = 5000, seed: int = 0) -> None:
+    """``n`` random transitions into an off-policy model's replay buffer (uniform observations and actions,
+    reward 1), so that its ``train`` can be timed."""
+    rng = np.random.default_rng(seed)
+    obs_size, act_size = model.observation_space.shape[0], model.action_space.shape[0]
     obs = rng.uniform(-1, 1, (n, 1, obs_size)).astype(np.float32)
     for i in range(n):
         model.replay_buffer.add(obs[i], obs[(i + 1) % n], rng.uniform(-1, 1, (1, act_size)).astype(np.float32),
                                 np.array([1.0]), np.array([False]), [{}])
+
+
+def update_cost(obs_size: int, act_size: int, net_arch=(512, 300), device: str = "cpu", batch_size: int = 256,
+                threads: int | None = None, fused: bool = False, updates: int = 30,
+                matmul_dtype: str = "float32") -> dict:
+    """Seconds per SAC gradient step (actor + twin critics + entropy coefficient), replay filled at random;
+    ``matmul_dtype``: the hidden layers' products (``SacConfig.matmul_dtype``, :mod:`mshuman.training.policies`)."""
+    import torch
+
+    if threads:
+        torch.set_num_threads(threads)
+
+    model = _sac(sized_env(obs_size, act_size), net_arch, device, batch_size, fused, matmul_dtype=matmul_dtype)
+    fill_replay(model)
     model._setup_learn(total_timesteps=1)
     model.train(gradient_steps=3, batch_size=batch_size)  # warm-up
     if device.startswith("cuda"):

@@ -117,7 +117,6 @@ class ObservationNormaliser:
         self._length_offset = np.where(ok, muscles.range_lo - muscles.length_lo * self._length_scale, 0.0)
         self._velocity_scale = np.where(ok, 1.0 / np.where(ok, L0 * muscles.vmax, 1.0), 1.0)
         self.task = dict(task or {})
-        self._task_inv = {k: 1.0 / s for k, (_, s) in self.task.items()}
         sizes = [("phase", 2), ("qpos", len(self.qpos_columns)), ("qvel", model.nv), ("muscle_force", n),
                  ("muscle_length", n), ("muscle_velocity", n), ("muscle_activation", n),
                  ("target_qpos", len(self.qpos_columns)), ("target_qvel", model.nv),
@@ -129,6 +128,7 @@ class ObservationNormaliser:
             self.layout[name] = slice(start, start + size)
             start += size
         self.size = start
+        self._task_slots = {k: (self.layout[k], 1.0 / s) for k, (_, s) in self.task.items()}  # where, and 1/scale
         self.last = np.zeros(self.size, dtype=np.float32)
         # the same constants, public, for the batched backend (mshuman.envs.task_core.ObservationMap)
         self.map = ObservationMap(
@@ -161,7 +161,8 @@ class ObservationNormaliser:
         obs = self.last = np.empty(self.size, np.float32)
         if task:
             for name, value in task.items():
-                np.multiply(value, self._task_inv[name], out=obs[self.layout[name]])
+                slot, inv = self._task_slots[name]
+                np.multiply(value, inv, out=obs[slot])
         return obs
 
     def as_dict(self, obs: np.ndarray | None = None) -> dict[str, np.ndarray]:

@@ -29,6 +29,7 @@ from stable_baselines3 import SAC
 
 from mshuman.errors import MshumanError
 from mshuman.training.device import DeviceReplayBuffer, DeviceRollouts, tensor_observations
+from mshuman.training.methods import METHODS
 from mshuman.training.policies import MlpPolicy
 from mshuman.training.sac import learning_rate
 
@@ -237,8 +238,6 @@ def _check_sac(config) -> None:
 def _check_tqc(config) -> None:
     """What a TQC run cannot have: SAC's bfloat16 products, critics over excitations or the critic warm-up of a
     second stage (both SAC's critic loss), and more quantiles dropped than each critic has."""
-    from mshuman.training.methods import METHODS
-
     q = config.tqc
     if q.top_quantiles_to_drop_per_net >= q.n_quantiles:
         raise MshumanError(f"tqc.top_quantiles_to_drop_per_net = {q.top_quantiles_to_drop_per_net} leaves no quantile "
