@@ -31,8 +31,8 @@ def test_the_termination_has_one_default():
         assert preset(name).env_kwargs["termination"]["max_tracking_rms"] == MAX_TRACKING_RMS
 
 
-# sections added to TrainConfig since the snapshot, each at its default (a config.json without one loads with it)
-ADDED = {"tqc": dataclasses.asdict(TqcConfig())}
+# settings added to TrainConfig since the snapshot, each at its default (a config.json without one loads with it)
+ADDED = {"tqc": dataclasses.asdict(TqcConfig()), "prior": None}
 
 
 @pytest.mark.parametrize("name", ["paper", "quick", "cpu-table"])

@@ -106,7 +106,10 @@ def unit_from_symmetric(a: np.ndarray) -> np.ndarray:
 def task_muscles(env: gym.Env) -> list[str]:
     """The muscle names of a task (its action order), checking the task's excitation space."""
     base = env.unwrapped
-    names = getattr(base, "muscle_names", None)
+    try:  # the nearest wrapper's (a task whose prior drives some muscles names the others), else the task's
+        names = env.get_wrapper_attr("muscle_names")
+    except AttributeError:
+        names = None
     if names is None:
         raise MshumanError(f"{type(base).__name__} has no muscle_names; action representations need an mshuman "
                            "task (mshuman/Walk-v0, ExoWalk-v0, ProstheticWalk-v0) or an env with that contract")

@@ -28,6 +28,7 @@ from mshuman.actions.base import (
     constant_like,
     register_representation,
     saved,
+    task_muscles,
 )
 from mshuman.errors import MshumanError
 
@@ -51,7 +52,7 @@ class SynergyActions(ActionRepresentation):
 
     def __init__(self, env: gym.Env, weights: dict[str, float] | None = None,
                  clusters: dict[str, list[str]] | None = None, mapping: str = "affine"):
-        names = list(env.unwrapped.muscle_names)
+        names = task_muscles(env)
         if clusters is None:
             profile = getattr(env.unwrapped, "profile", None)
             if profile is None:

@@ -10,7 +10,9 @@ how many complete gait cycles it takes and how they compare with the reference's
 
 Each setting has a row for the ``policy``, the ``passive`` body (every excitation zero) and ``random``
 excitations, on the same episode seeds, which never overlap the run's periodic evaluations (those chose its
-``best/`` policy: :func:`mshuman.training.evaluation.selection_seeds`). A row (:func:`card_row`):
+``best/`` policy: :func:`mshuman.training.evaluation.selection_seeds`). A run with a ``prior`` (a part model's
+policy driving its muscles, :mod:`mshuman.training.prior`) has a ``prior`` row too: the prior alone, the
+muscles the run learned at zero excitation. A row (:func:`card_row`):
 
 ===========================  ====================================================================================
 key                          meaning
@@ -54,11 +56,13 @@ from mshuman.envs.playback import reference_playback
 from mshuman.errors import MshumanError
 from mshuman.models.profile import SAGITTAL_JOINTS, SIDES
 from mshuman.models.rendering import write_video
-from mshuman.training.evaluation import END_REASONS, baseline_predict, load_policy, rollout, selection_seeds, task_of
+from mshuman.training.evaluation import (END_REASONS, bare_task, baseline_predict, load_policy, rollout, selection_seeds,
+                                         task_of)
 from mshuman.training.rundir import RunDirectory
 
 SETTINGS = ("task_settings", "fall_only")
 POLICIES = ("policy", "passive", "random")
+PRIOR_ROW = "prior"  # a run whose prior drives some muscles (mshuman.training.prior): the prior, the others at zero
 NO_TRACKING_LIMIT = 1e3  # rad: the fall-only tracking limit (no joint RMS comes near it: angles keep their ranges)
 DEFAULT_SECONDS = 20.0
 VIDEO_EVERY = 2  # control steps per video frame (25 fps of simulated time at the 50 Hz control step)
@@ -243,7 +247,10 @@ def scorecard(run: str | Path, *, episodes: int = 10, seed: int = 0, seconds: fl
     seeds = check_seeds(config_of_run, seed, episodes)
     settings = list(settings or [])
     card: dict = {"seeds": seeds, "selection_seeds": selection_seeds(config_of_run), "seconds": float(seconds)}
-    bar = tqdm(total=len(SETTINGS) * len(POLICIES) * len(seeds), unit="episode", disable=not progress,
+    if config_of_run.prior:
+        card["prior"] = config_of_run.prior
+    rows_of_run = POLICIES + ((PRIOR_ROW,) if config_of_run.prior else ())
+    bar = tqdm(total=len(SETTINGS) * len(rows_of_run) * len(seeds), unit="episode", disable=not progress,
                file=sys.stderr, dynamic_ncols=True, desc="score card")
     stage_name, period = None, float("nan")  # the reference's period, read in the first setting
     try:
@@ -254,7 +261,7 @@ def scorecard(run: str | Path, *, episodes: int = 10, seed: int = 0, seconds: fl
             env, predict = load_policy(run, stage=stage, best=best, settings=settings + extra)
             stage_name = predict.stage
             try:
-                task = task_of(env)
+                task = bare_task(env)
                 base = env.unwrapped
                 model, profile, period = base.model, base.profile, float(base.reference.period)
                 if "reference" not in card:
@@ -264,11 +271,12 @@ def scorecard(run: str | Path, *, episodes: int = 10, seed: int = 0, seconds: fl
                 playback = float(np.mean(reference_playback(task, cycles=1.0)["reward"]))
                 rows = {"episode_s": base.max_steps * base.control_dt, "control_dt": float(base.control_dt),
                         "playback_reward_per_step": playback}
-                for name in POLICIES:
+                for name in rows_of_run:
                     frames = video_frames if (name == "policy" and setting == "task_settings") else None
-                    act = predict if name == "policy" else baseline_predict(task, name, seed)
-                    eps = _rollouts(env if name == "policy" else task, act, seeds, model, profile, base.control_dt,
-                                    f"{setting} {name}", bar, frames, render_every, muscles)
+                    acting = {"policy": (env, predict), PRIOR_ROW: (task_of(env), baseline_predict(task_of(env), "passive"))}
+                    on, act = acting.get(name) or (task, baseline_predict(task, name, seed))
+                    eps = _rollouts(on, act, seeds, model, profile, base.control_dt, f"{setting} {name}", bar, frames,
+                                    render_every, muscles)
                     rows[name] = card_row([ro for _, ro in eps], layout, card["reference"], base.control_dt, cfg,
                                           playback)
                     rows[name]["returns"] = [float(ep["return"]) for ep, _ in eps]
@@ -371,12 +379,15 @@ def format_card(card: dict) -> list[str]:
         what = "the run's task settings" if setting == "task_settings" else "fall test only (no tracking limit)"
         lines.append(f"  {what}, episodes of up to {rows['episode_s']:.1f} s:")
         lines.append("    " + " ".join(h.rjust(w) if k else h.ljust(w) for k, (h, w, _) in enumerate(CARD_COLUMNS)))
-        for name in POLICIES:
+        names = [n for n in (*POLICIES, PRIOR_ROW) if n in rows]
+        for name in names:
             cells = [name.ljust(CARD_COLUMNS[0][1])] + [cell(rows[name]).rjust(w) for _, w, cell in CARD_COLUMNS[1:]]
             lines.append("    " + " ".join(cells))
         ended = ", ".join(f"{k} {v}" for k, v in rows["policy"]["ended"].items() if v)
         lines.append(f"    the policy's episodes ended by: {ended}")
-        for name in POLICIES:
+        if PRIOR_ROW in rows:
+            lines.append(f"    prior: {card.get('prior')} drives its muscles, the policy's muscles at zero excitation")
+        for name in names:
             row = rows[name]
             if "bandage_force_n" in row:
                 f = row["bandage_force_n"]

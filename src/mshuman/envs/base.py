@@ -610,6 +610,32 @@ class MuscleEnv(gym.Env):
             self._task_info(info)
         return obs, float(reward), terminated, truncated, info
 
+    @property
+    def clock(self) -> tuple[float, int]:
+        """The episode's clock: its start time t0 on the reference (s) and the control steps taken since."""
+        return self._t0, self._steps
+
+    def observe_state(self, qpos: np.ndarray, qvel: np.ndarray, act: np.ndarray, t0: float, steps: int) -> np.ndarray:
+        """The observation this task gives in the state (q, q̇, activations, in this model's layout) at control
+        step ``steps`` of an episode that started at ``t0`` on the reference: how a policy of this task is fed
+        from another body's state (:mod:`mshuman.training.prior`). The muscle fields are this model's own in
+        that state (``mj_forward``), not those of the step before as after :meth:`step`. It writes this env's
+        data and clock; the env's own episode is not continued from it."""
+        m, d = self.model, self.data
+        d.qpos[:], d.qvel[:] = qpos, qvel
+        if m.na:
+            d.act[:] = act
+        if t0 != self._t0:
+            self._t0 = float(t0)
+            self._load_reference(int(steps))
+        self._steps = int(steps)
+        self._t = self._t0 + self._steps * self.control_dt
+        d.time = self._t
+        mujoco.mj_forward(m, d)
+        obs, _ = self.obs_normaliser.fill(d, float(self.reference.phase(self._t)), *self._ref_next,
+                                          self._task_observation())
+        return obs
+
     def _zero_terms(self) -> dict[str, float]:
         return dict.fromkeys(self.reward_term_names, 0.0)
 

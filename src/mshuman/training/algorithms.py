@@ -24,6 +24,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from sb3_contrib import TQC
 from stable_baselines3 import SAC
 
@@ -304,4 +305,21 @@ def load_model_file(path: str | Path, algo: str = "sac", **kwargs):
     return algorithm(algo).load(path, **kwargs)
 
 
-__all__ = ["ALGORITHMS", "Algorithm", "Timed", "TimedSAC", "TimedTQC", "algorithm", "load_model_file"]
+def acting_policy(path: str | Path, config, device: str = "cpu"):
+    """The deterministic ``predict(obs) -> action`` of the model saved at ``path`` by a run of ``config``,
+    with the observation statistics saved beside it (loaded to act only: no replay buffer);
+    ``predict.sac`` is the model."""
+    from mshuman.training.sac import load_normalizer
+
+    model = load_model_file(path, config.algo, acting_only=True, device=device)
+    normalize = load_normalizer(Path(path).parent, config.normalize_obs)  # the statistics saved with the model
+
+    def predict(obs: np.ndarray) -> np.ndarray:
+        return model.predict(normalize(obs), deterministic=True)[0]
+
+    predict.sac = model  # type: ignore[attr-defined]
+    return predict
+
+
+__all__ = ["ALGORITHMS", "Algorithm", "Timed", "TimedSAC", "TimedTQC", "acting_policy", "algorithm",
+           "load_model_file"]

@@ -206,6 +206,8 @@ class TrainConfig:
     checkpoint_freq: int = 250_000  # env steps between checkpoints (model, normalisation, replay buffer)
     init_from: str | None = None  # a run or packed policy whose first-stage policy (actor, critics, entropy
     # coefficient, observation statistics) the first stage starts from (a warm start; the replay buffer starts empty)
+    prior: str | None = None  # a run or packed policy of a part of the body (the legs model) that drives its muscles
+    # in this run's task each step, while the run learns the other muscles (mshuman.training.prior)
 
     # ---- derived --------------------------------------------------------------------------------------
     @property
@@ -343,6 +345,8 @@ class TrainConfig:
                                f"{self.action_mapping!r}")
         if self.init_from is not None and not isinstance(self.init_from, str):
             raise MshumanError(f"init_from must be the path of a run or packed policy, got {self.init_from!r}")
+        if self.prior is not None and not isinstance(self.prior, str):
+            raise MshumanError(f"prior must be the path of a run or packed policy of a part model, got {self.prior!r}")
         return self
 
 

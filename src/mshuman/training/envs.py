@@ -43,7 +43,7 @@ _POOL: dict[str, list[gym.Env]] = {}
 
 
 def _pool_key(config) -> str:
-    return json.dumps([config.gym_id, config.make_kwargs()], sort_keys=True, default=str)
+    return json.dumps([config.gym_id, config.make_kwargs(), config.prior], sort_keys=True, default=str)
 
 
 def acquire_task(config) -> gym.Env:
@@ -59,7 +59,8 @@ def release_task(config, env: gym.Env) -> None:
 
 
 def make_task(config) -> gym.Env:
-    """``gymnasium.make`` of the run's task with its model options and ``env_kwargs``."""
+    """``gymnasium.make`` of the run's task with its model options and ``env_kwargs`` (inside
+    :class:`~mshuman.training.prior.PriorDriven` when the run has a ``prior``)."""
     import mshuman  # noqa: F401  (registers the tasks)
 
     gym_id = config.gym_id
@@ -67,9 +68,14 @@ def make_task(config) -> gym.Env:
         known = ", ".join(k for k in gym.registry if k.startswith("mshuman"))
         raise MshumanError(f"no Gymnasium environment {gym_id!r} is registered (known mshuman tasks: {known or 'none'})")
     try:
-        return gym.make(gym_id, **config.make_kwargs())
+        task = gym.make(gym_id, **config.make_kwargs())
     except TypeError as exc:
         raise MshumanError(f"{gym_id} does not accept the options {sorted(config.make_kwargs())}: {exc}") from exc
+    if config.prior:  # the part's policy drives its muscles; the run learns the others
+        from mshuman.training.prior import PartPrior, PriorDriven
+
+        task = PriorDriven(task, PartPrior(config.prior, task))
+    return task
 
 
 def release_build_memory(task: gym.Env, trim: bool = True) -> None:

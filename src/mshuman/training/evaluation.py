@@ -217,7 +217,13 @@ def record_activations(env: gym.Env, policy_predict: Callable[[np.ndarray, bool]
     are not touched by it; with ``deterministic`` they are the recorded excitations before the clip).
     """
     probe = _probe(env)
-    n = len(probe.muscle_ids)
+    ids, act_adr = probe.muscle_ids, probe.act_adr
+    learned = np.asarray(env.get_wrapper_attr("muscle_ids"))
+    if len(learned) != len(ids):  # a prior drives the others: the muscles the representation acts on
+        column = {int(a): k for k, a in enumerate(ids)}
+        pick = np.array([column[int(a)] for a in learned], dtype=np.intp)
+        ids, act_adr = ids[pick], act_adr[pick]
+    n = len(ids)
     exc = np.empty((steps, n), dtype=np.float32)
     act = np.empty((steps, n), dtype=np.float32)
     episode = np.empty(steps, dtype=np.int32)
@@ -240,8 +246,8 @@ def record_activations(env: gym.Env, policy_predict: Callable[[np.ndarray, bool]
                 observation[t] = obs
                 teacher[t] = np.asarray(env.decode(np.asarray(policy_predict(obs, True), float).reshape(1, -1)))[0]
             obs, r, term, trunc, _ = env.step(policy_predict(obs, deterministic))
-            exc[t] = data.ctrl[probe.muscle_ids]
-            act[t] = data.act[probe.act_adr] if probe.has_act else exc[t]
+            exc[t] = data.ctrl[ids]
+            act[t] = data.act[act_adr] if probe.has_act else exc[t]
             episode[t] = k
             if transitions:
                 reward[t], terminated[t], truncated[t] = r, term, trunc
@@ -406,20 +412,12 @@ def load_policy(run_dir: str | Path, stage: str | None = None, device: str = "cp
         config.env_kwargs = {**config.env_kwargs, **env_kwargs}
     task = make_task(config)
     env = load_representation(task, run.stage_dir(name) / "representation")
-    from mshuman.training.algorithms import load_model_file
+    from mshuman.training.algorithms import acting_policy
 
-    sac = load_model_file(model_path, config.algo, acting_only=True, device=device)
-    if sac.action_space.shape != env.action_space.shape:
-        raise MshumanError(f"{model_path}: the policy acts in {sac.action_space.shape}, the representation in "
+    predict = acting_policy(model_path, config, device)
+    if predict.sac.action_space.shape != env.action_space.shape:
+        raise MshumanError(f"{model_path}: the policy acts in {predict.sac.action_space.shape}, the representation in "
                            f"{env.action_space.shape}")
-    from mshuman.training.sac import load_normalizer
-
-    normalize = load_normalizer(model_path.parent, config.normalize_obs)  # the statistics saved with the model
-
-    def predict(obs: np.ndarray) -> np.ndarray:
-        return sac.predict(normalize(obs), deterministic=True)[0]
-
-    predict.sac = sac  # type: ignore[attr-defined]
     predict.stage = name  # type: ignore[attr-defined]
     return env, predict
 
@@ -435,3 +433,12 @@ def task_of(env: gym.Env) -> gym.Env:
     while isinstance(env, ActionRepresentation):
         env = env.env
     return env
+
+
+def bare_task(env: gym.Env) -> gym.Env:
+    """The task itself, inside the representation and a prior that drives some of its muscles
+    (:mod:`mshuman.training.prior`): what the passive and random baselines act on, every muscle of the body."""
+    from mshuman.training.prior import PriorDriven
+
+    env = task_of(env)
+    return env.env if isinstance(env, PriorDriven) else env

@@ -44,7 +44,7 @@ from mshuman.io import check_free_space, read_json, read_npz, save_npz_atomic
 from mshuman.training.algorithms import algorithm
 from mshuman.training.config import TrainConfig
 from mshuman.training.envs import RunEnvs, StepTimer, acquire_task, release_task
-from mshuman.training.evaluation import evaluate_baselines, evaluate_episodes, evaluation_seed, record_activations
+from mshuman.training.evaluation import bare_task, evaluate_baselines, evaluate_episodes, evaluation_seed, record_activations
 from mshuman.training.handover import carry_critic, hand_over
 from mshuman.training.methods import METHODS, Stage, stage_budget
 from mshuman.training.policies import attach_excitation_map, matmul_dtype_warning
@@ -497,7 +497,7 @@ class _Trainer:
         self.say(f"{task.model_note} with {task.n_muscles} muscles; {total} env steps in all{rounded}, "
                  f"{done_steps} done")
         if self.state.baselines is None:  # the passive and random policies under this run's task settings
-            timed = StepTimer(self.envs.eval_task())  # the steps' own time: resets are most of a short episode's
+            timed = StepTimer(bare_task(self.envs.eval_task()))  # the steps' own time: resets are most of a short episode's
             self.state.baselines = evaluate_baselines(timed, cfg.eval.episodes, evaluation_seed(cfg))
             b, dt = self.state.baselines, timed.step_time_s
             self.say(f"baselines (same evaluation episodes): passive return {b['passive']['return_mean']:.2f}, "
