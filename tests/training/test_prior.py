@@ -111,3 +111,23 @@ def test_a_run_with_a_prior_learns_the_other_muscles_and_its_card_shows_the_prio
         assert set(card[setting]) >= {"policy", "passive", "random", "prior"}
         assert card[setting]["prior"]["episodes"] == 1
     assert any(line.strip().startswith("prior ") for line in format_card(card))
+    # a pack names its prior from where it lies: both can move together
+    import json
+    import os
+
+    from mshuman.training.rundir import RunDirectory, pack_policy
+
+    pack = pack_policy(tmp_path / "run", tmp_path / "policies" / "p", actor_only=True)
+    stored = json.loads((pack / "config.json").read_text())["prior"]
+    assert stored == os.path.relpath(LEGS_POLICY.resolve(), pack.resolve()) and not os.path.isabs(stored)
+    assert Path(RunDirectory.open(pack).config().prior).resolve() == LEGS_POLICY.resolve()
+
+
+def test_a_prior_that_is_not_a_policy_is_refused_before_the_run_exists(tmp_path):
+    from training_helpers import tiny_config
+
+    from mshuman.training import train
+
+    with pytest.raises(MshumanError, match="nowhere"):
+        train(tiny_config("walk", "e2e", prior=str(tmp_path / "nowhere")), tmp_path / "run", progress=False)
+    assert not (tmp_path / "run").exists()

@@ -133,9 +133,14 @@ class RunDirectory:
 
     # ---- files ------------------------------------------------------------------------------------------
     def config(self):
+        """The run's :class:`~mshuman.training.config.TrainConfig`; a relative ``prior`` (a packed policy's) is
+        the path from this directory."""
         from mshuman.training.config import TrainConfig
 
-        return TrainConfig.load(self.path / "config.json")
+        config = TrainConfig.load(self.path / "config.json")
+        if config.prior and not Path(config.prior).is_absolute():
+            config.prior = str(self.path / config.prior)
+        return config
 
     def stage_dir(self, stage: str) -> Path:
         return self.path / stage
@@ -363,9 +368,15 @@ def _pack_into(run: RunDirectory, name: str, model_file: Path, out: Path, best: 
         step = read_json(model_file.parent / "state.json", dict).get("step")
     elif (model_file.parent / "best.json").is_file():  # the best-evaluated policy
         step = read_json(model_file.parent / "best.json", dict).get("stage_steps")
-    write_json_atomic(out / "packed.json", {"from": str(run.path), "stage": name, "model": str(model_file),
-                                             "stage_steps": step, "best": bool(best),
-                                             "actor_only": bool(actor_only)})
+    packed = {"from": str(run.path), "stage": name, "model": str(model_file), "stage_steps": step,
+              "best": bool(best), "actor_only": bool(actor_only)}
+    config = run.config()
+    if config.prior:  # the pack names its prior from where it lies, so the two can move together
+        packed["prior"] = config.prior
+        stored = read_json(out / "config.json", dict)
+        stored["prior"] = os.path.relpath(Path(config.prior).resolve(), out.resolve())
+        write_json_atomic(out / "config.json", stored)
+    write_json_atomic(out / "packed.json", packed)
 
 
 def actor_only_model(src: Path, dst: Path) -> Path:

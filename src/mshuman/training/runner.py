@@ -20,6 +20,8 @@ collecting, replay-buffer writes, env construction).
 
 from __future__ import annotations
 
+import dataclasses
+
 import contextlib
 import math
 import signal
@@ -84,6 +86,8 @@ def train(config: TrainConfig, out: str | Path, *, force: bool = False, progress
     check_backend(config)
     if config.init_from:
         init_source_of(config)  # a source that cannot start this run is refused before the run exists
+    if config.prior:  # the run keeps where its prior is, wherever it is loaded from (RunDirectory.config)
+        config = dataclasses.replace(config, prior=str(RunDirectory.open(config.prior).path.resolve()))
     # a bad model or reference, or a disk without room, fails here, before the run exists
     _check_disk(config, out, "one checkpoint of this run")
     run = RunDirectory.create(out, force=force)
