@@ -9,21 +9,22 @@ POLICIES = Path(__file__).resolve().parents[2] / "policies"
 
 
 # the factor each policy has over the passive body on the run's first evaluation episodes (measured: legs 4.5x
-# and more, full body 2.5x, the exo's E2E 7x (its TSHT held to 3x), the prosthesis' 7x; README "Results")
+# and more, full body 2.5x (with the legs' prior 10x and more), the exo's E2E 7x (its TSHT held to 3x), the
+# prosthesis' 7x; README "Results")
 @pytest.mark.parametrize(("name", "factor"), [("legs-walk-tsht", 3.0), ("legs-walk-tsht-long", 20.0),
                                               ("legs-walk-tsht-track", 20.0), ("full-walk-tsht", 2.0),
-                                              ("exo-walk-e2e", 3.0), ("exo-walk-tsht", 3.0),
-                                              ("prosthetic-walk-e2e", 2.0)])
+                                              ("full-walk-prior", 5.0), ("exo-walk-e2e", 3.0),
+                                              ("exo-walk-tsht", 3.0), ("prosthetic-walk-e2e", 2.0)])
 def test_a_committed_policy_beats_passive_and_random_on_the_same_episodes(name, factor, ms_human_dir, monkeypatch):
-    from mshuman.training.evaluation import (evaluate_baselines, evaluate_episodes, evaluation_seed, load_policy,
-                                             task_of)
+    from mshuman.training.evaluation import (bare_task, evaluate_baselines, evaluate_episodes, evaluation_seed,
+                                             load_policy)
     from mshuman.training.rundir import RunDirectory
 
     monkeypatch.setenv("MSHUMAN_HOME", str(ms_human_dir))
     env, predict = load_policy(POLICIES / name)
     seed = evaluation_seed(RunDirectory.open(POLICIES / name).config())  # the run's own evaluation episodes
     res = evaluate_episodes(env, predict, 2, seed)
-    base = evaluate_baselines(task_of(env), 2, seed)
+    base = evaluate_baselines(bare_task(env), 2, seed)  # every muscle, also where a prior drives some
     assert res["return_mean"] > factor * base["passive"]["return_mean"] > factor * base["random"]["return_mean"]
     assert res["length_mean"] > factor * base["passive"]["length_mean"]
     env.close()
