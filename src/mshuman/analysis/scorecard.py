@@ -273,8 +273,13 @@ def scorecard(run: str | Path, *, episodes: int = 10, seed: int = 0, seconds: fl
                         "playback_reward_per_step": playback}
                 for name in rows_of_run:
                     frames = video_frames if (name == "policy" and setting == "task_settings") else None
-                    acting = {"policy": (env, predict), PRIOR_ROW: (task_of(env), baseline_predict(task_of(env), "passive"))}
-                    on, act = acting.get(name) or (task, baseline_predict(task, name, seed))
+                    if name == "policy":
+                        on, act = env, predict
+                    elif name == PRIOR_ROW:  # the prior's task, its learner's muscles switched off
+                        on = task_of(env)
+                        act = baseline_predict(on, "passive")
+                    else:  # the bare task, every muscle
+                        on, act = task, baseline_predict(task, name, seed)
                     eps = _rollouts(on, act, seeds, model, profile, base.control_dt, f"{setting} {name}", bar, frames,
                                     render_every, muscles)
                     rows[name] = card_row([ro for _, ro in eps], layout, card["reference"], base.control_dt, cfg,

@@ -497,3 +497,9 @@ def _split(assignment: str) -> tuple[str, Any]:
         raise MshumanError(f"--set {assignment!r}: expected KEY=VALUE (e.g. sac.batch_size=128)")
     key, _, value = assignment.partition("=")
     return key.strip(), parse_value(value.strip())
+
+
+def task_settings(config: TrainConfig, items: list[str]) -> TrainConfig:
+    """``config`` with ``KEY=VALUE`` task settings applied to its ``env_kwargs`` the way
+    ``train --set env_kwargs.KEY=VALUE`` does (dotted keys reach nested settings, values parsed as JSON)."""
+    return apply_overrides(config, [f"env_kwargs.{item}" for item in items])

@@ -24,7 +24,7 @@ from mshuman.actions.base import ActionRepresentation
 from mshuman.errors import MshumanError
 from mshuman.models.prosthesis import CRUTCH_TIP
 from mshuman.models.rendering import Recorder
-from mshuman.training.config import apply_overrides
+from mshuman.training.config import task_settings
 from mshuman.training.envs import make_task
 from mshuman.training.rundir import RunDirectory
 
@@ -420,12 +420,6 @@ def load_policy(run_dir: str | Path, stage: str | None = None, device: str = "cp
                            f"{env.action_space.shape}")
     predict.stage = name  # type: ignore[attr-defined]
     return env, predict
-
-
-def task_settings(config, items: list[str]):
-    """``config`` (a ``TrainConfig``) with ``KEY=VALUE`` task settings applied to its ``env_kwargs`` the way
-    ``train --set env_kwargs.KEY=VALUE`` does (dotted keys reach nested settings, values parsed as JSON)."""
-    return apply_overrides(config, [f"env_kwargs.{item}" for item in items])
 
 
 def task_of(env: gym.Env) -> gym.Env:

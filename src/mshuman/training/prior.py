@@ -42,13 +42,13 @@ class PartPrior:
     def __init__(self, policy: str | Path, task: gym.Env):
         from mshuman.actions import load_representation
         from mshuman.training.algorithms import acting_policy
-        from mshuman.training.config import apply_overrides
+        from mshuman.training.config import task_settings
         from mshuman.training.rundir import RunDirectory
 
         self.source = str(policy)
         run = RunDirectory.open(policy)
         name, model_path = run.policy_file(None)
-        config = apply_overrides(run.config(), [f"env_kwargs.{item}" for item in PRIOR_TASK_SETTINGS])
+        config = task_settings(run.config(), list(PRIOR_TASK_SETTINGS))
         if config.prior:
             raise MshumanError(f"prior {policy} has a prior itself ({config.prior}); give the policy that drives the "
                                "part on its own")
