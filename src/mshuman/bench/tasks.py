@@ -24,8 +24,7 @@ import numpy as np
 from mshuman.envs import TASKS
 from mshuman.envs.playback import STANCE_HEIGHT, playback_steps, reference_playback
 from mshuman.errors import MshumanError
-from mshuman.training.config import TrainConfig
-from mshuman.training.config import task_settings
+from mshuman.training.config import TrainConfig, task_settings
 from mshuman.training.evaluation import evaluate_baselines
 
 
