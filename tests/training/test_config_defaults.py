@@ -32,7 +32,7 @@ def test_the_termination_has_one_default():
 
 
 # settings added to TrainConfig since the snapshot, each at its default (a config.json without one loads with it)
-ADDED = {"tqc": dataclasses.asdict(TqcConfig()), "prior": None}
+ADDED = {"tqc": dataclasses.asdict(TqcConfig()), "prior": None, "prior_residual": 0.0}
 
 
 @pytest.mark.parametrize("name", ["paper", "quick", "cpu-table"])

@@ -81,6 +81,49 @@ def test_representations_act_on_the_learned_muscles_and_baselines_on_every_muscl
     np.testing.assert_allclose(rec["excitation"][-1], rep.last_excitation, atol=1e-6)
 
 
+def test_with_a_residual_the_learner_corrects_the_prior_by_at_most_r(driven):
+    """``prior_residual`` r: one channel per prior muscle after the learned ones; the correction is r times the
+    policy's action the channel came from (a channel at the mapping's excitation of action 0 adds nothing)."""
+    from mshuman.actions import make_representation
+    from mshuman.actions.base import excitation_from_action
+    from mshuman.training.prior import RESIDUAL_SUFFIX, PriorDriven
+
+    body = driven.env.unwrapped
+    env = PriorDriven(driven.env, driven.prior, residual=0.2, mapping="sigmoid")
+    assert env.action_space.shape == (700,) and env.muscle_names[:600] == driven.muscle_names
+    assert env.muscle_names[600:] == [body.muscle_names[i] + RESIDUAL_SUFFIX for i in driven.prior.muscles]
+    actions = np.array([0.0, -1.0, 1.0, 0.5, -0.25])
+    zero, low, high = excitation_from_action(actions[:3], "sigmoid")
+    np.testing.assert_allclose(env.corrections(excitation_from_action(actions, "sigmoid")), 0.2 * actions, atol=1e-12)
+    np.testing.assert_allclose(env.corrections(np.array([0.0, 1.0])), [-0.2, 0.2])  # beyond the ends: the ends
+    np.testing.assert_allclose(env.corrections(env.prior_alone()[600:]), 0.0, atol=1e-12)
+    assert not env.prior_alone()[:600].any()
+    for c in (zero, high, low):
+        env.reset(seed=1)
+        expected = driven.prior.excitation()
+        env.step(np.concatenate([np.full(600, 0.3), np.full(100, c)]).astype(np.float32))
+        ctrl = body.data.ctrl[np.asarray(body.muscle_ids)]
+        shift = {zero: 0.0, high: 0.2, low: -0.2}[c]
+        np.testing.assert_allclose(ctrl[driven.prior.muscles], np.clip(expected + shift, 0, 1), atol=1e-6)
+    # a representation over it: the corrections are its last actions, each its own, and action 0 corrects nothing
+    rep, plain = make_representation(env, "synergy", mapping="sigmoid"), make_representation(driven, "synergy",
+                                                                                             mapping="sigmoid")
+    assert rep.dim == plain.dim + 100 and rep.action_names[:plain.dim] == plain.action_names
+    np.testing.assert_allclose(env.corrections(rep.decode(np.zeros((1, rep.dim)))[0, 600:]), 0.0, atol=1e-12)
+    half = np.zeros((1, rep.dim))
+    half[0, plain.dim:] = np.linspace(-1.0, 1.0, 100)
+    np.testing.assert_allclose(env.corrections(rep.decode(half)[0, 600:]), 0.2 * half[0, plain.dim:], atol=1e-9)
+    with pytest.raises(MshumanError, match="prior_residual must be in"):
+        PriorDriven(driven.env, driven.prior, residual=1.5)
+
+
+def test_a_residual_without_a_prior_is_refused():
+    from training_helpers import tiny_config
+
+    with pytest.raises(MshumanError, match="prior_residual=0.1 .* no prior"):
+        tiny_config("walk", "e2e", prior_residual=0.1).validate()
+
+
 def test_a_prior_of_another_body_is_refused_in_one_line(ms_human_dir):
     """The full body's policy cannot drive the legs model: the legs model lacks its trunk and arm joints."""
     import mshuman  # noqa: F401
@@ -131,3 +174,30 @@ def test_a_prior_that_is_not_a_policy_is_refused_before_the_run_exists(tmp_path)
     with pytest.raises(MshumanError, match="nowhere"):
         train(tiny_config("walk", "e2e", prior=str(tmp_path / "nowhere")), tmp_path / "run", progress=False)
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.slow  # two one-stage runs on MS-Human-700 and a card: about 40 s
+def test_a_run_with_a_residual_starts_from_a_policy_without_one(tmp_path, ms_human_dir):
+    """``init_from`` a run with the same prior and no residual: the new run's policy acts on the learned muscles
+    as the source did and corrects nothing (its new actions start at zero); its card runs."""
+    import torch
+    from training_helpers import tiny_config
+
+    from mshuman.analysis.scorecard import scorecard
+    from mshuman.training import train
+    from mshuman.training.algorithms import load_model_file
+
+    kw = dict(model="ms-human-700", model_dir=str(ms_human_dir), prior=str(LEGS_POLICY))
+    train(tiny_config("walk", "e2e", **kw), tmp_path / "source", progress=False)
+    train(tiny_config("walk", "e2e", **kw, prior_residual=0.1, init_from=str(tmp_path / "source"),
+                      **{"sac.learning_starts": 10_000}), tmp_path / "wide", progress=False)
+    assert "100 new actions, at zero" in (tmp_path / "wide" / "train.log").read_text()
+    src, wide = (load_model_file(tmp_path / r / "train" / "model.zip") for r in ("source", "wide"))
+    assert (src.action_space.shape, wide.action_space.shape) == ((600,), (700,))
+    obs = torch.as_tensor(np.random.default_rng(0).normal(size=(4, src.observation_space.shape[0])), dtype=torch.float32)
+    with torch.no_grad():
+        a_src, a_wide = src.policy.actor(obs, deterministic=True), wide.policy.actor(obs, deterministic=True)
+    torch.testing.assert_close(a_wide[:, :600], a_src)
+    assert torch.equal(a_wide[:, 600:], torch.zeros(4, 100))
+    card = scorecard(tmp_path / "wide", episodes=1, seed=7, seconds=0.2, progress=False)
+    assert card["fall_only"]["policy"]["episodes"] == 1

@@ -53,3 +53,34 @@ def test_a_warm_started_stage_begins_with_the_source_policy(tmp_path):
         train(tiny_config("walk", "tsht", init_from=str(source)), tmp_path / "tsht", progress=False)
     assert not (tmp_path / "other").exists() and not (tmp_path / "tsht").exists()  # refused before the run exists
     assert np.isfinite(metrics["max_eval_return"])
+
+
+def test_widened_actions_start_where_the_source_acts_and_values(tmp_path):
+    """A policy made for more actions (a prior's corrections appended): on the source's actions it acts as the
+    source did, on the new ones its deterministic action is 0, and its critics give the source's Q values
+    whatever the new actions are."""
+    from stable_baselines3 import SAC
+    from training_helpers import box_env
+
+    from mshuman.training.sac import warm_start, widen_actions
+
+    kw = dict(learning_starts=0, policy_kwargs={"net_arch": [16, 16]}, seed=0)
+    source = SAC("MlpPolicy", box_env(4, 3)(), **kw)
+    source.learn(64)  # moved off its initial weights
+    source.save(tmp_path / "source.zip")
+    wide = SAC("MlpPolicy", box_env(4, 5)(), **{**kw, "seed": 1})
+    warm_start(wide, tmp_path / "source.zip", new_actions=2)
+    obs = torch.as_tensor(np.random.default_rng(0).uniform(-1, 1, (8, 4)), dtype=torch.float32)
+    with torch.no_grad():
+        a_src, a_wide = source.policy.actor(obs, deterministic=True), wide.policy.actor(obs, deterministic=True)
+        torch.testing.assert_close(a_wide[:, :3], a_src)
+        assert torch.equal(a_wide[:, 3:], torch.zeros(8, 2))
+        new = torch.as_tensor(np.random.default_rng(1).uniform(-1, 1, (8, 2)), dtype=torch.float32)
+        for q_src, q_wide in zip(source.critic(obs, a_src), wide.critic(obs, torch.cat([a_src, new], 1))):
+            torch.testing.assert_close(q_wide, q_src)
+        for q_src, q_wide in zip(source.critic_target(obs, a_src), wide.critic_target(obs, torch.cat([a_src, new], 1))):
+            torch.testing.assert_close(q_wide, q_src)
+    log_std = wide.policy.state_dict()["actor.log_std.bias"]
+    torch.testing.assert_close(log_std[3:], source.policy.state_dict()["actor.log_std.bias"].mean().repeat(2))
+    with pytest.raises(ValueError, match="not 1 more actions"):  # 2 are new, not 1
+        widen_actions(source.policy.state_dict(), wide.policy.state_dict(), 1)

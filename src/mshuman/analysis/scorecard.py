@@ -63,10 +63,15 @@ from mshuman.training.rundir import RunDirectory
 SETTINGS = ("task_settings", "fall_only")
 POLICIES = ("policy", "passive", "random")
 PRIOR_ROW = "prior"  # a run whose prior drives some muscles (mshuman.training.prior): the prior, the others at zero
+# (and no correction of the prior's, with prior_residual)
 NO_TRACKING_LIMIT = 1e3  # rad: the fall-only tracking limit (no joint RMS comes near it: angles keep their ranges)
 DEFAULT_SECONDS = 20.0
 VIDEO_EVERY = 2  # control steps per video frame (25 fps of simulated time at the 50 Hz control step)
 
+
+def _always(action: np.ndarray):
+    """``predict(obs)`` that gives ``action`` on every observation."""
+    return lambda obs: action
 
 def _mean(values) -> float | None:
     v = np.asarray(values, dtype=float)
@@ -275,9 +280,9 @@ def scorecard(run: str | Path, *, episodes: int = 10, seed: int = 0, seconds: fl
                     frames = video_frames if (name == "policy" and setting == "task_settings") else None
                     if name == "policy":
                         on, act = env, predict
-                    elif name == PRIOR_ROW:  # the prior's task, its learner's muscles switched off
+                    elif name == PRIOR_ROW:  # the prior's task, its learner's muscles switched off, no correction
                         on = task_of(env)
-                        act = baseline_predict(on, "passive")
+                        act = _always(on.prior_alone())
                     else:  # the bare task, every muscle
                         on, act = task, baseline_predict(task, name, seed)
                     eps = _rollouts(on, act, seeds, model, profile, base.control_dt, f"{setting} {name}", bar, frames,

@@ -208,6 +208,8 @@ class TrainConfig:
     # coefficient, observation statistics) the first stage starts from (a warm start; the replay buffer starts empty)
     prior: str | None = None  # a run or packed policy of a part of the body (the legs model) that drives its muscles
     # in this run's task each step, while the run learns the other muscles (mshuman.training.prior)
+    prior_residual: float = 0.0  # with a prior: the largest excitation the run may add to or take from each of the
+    # prior's muscles, one action channel per muscle (0: the prior alone drives them; mshuman.training.prior)
 
     # ---- derived --------------------------------------------------------------------------------------
     @property
@@ -347,6 +349,9 @@ class TrainConfig:
             raise MshumanError(f"init_from must be the path of a run or packed policy, got {self.init_from!r}")
         if self.prior is not None and not isinstance(self.prior, str):
             raise MshumanError(f"prior must be the path of a run or packed policy of a part model, got {self.prior!r}")
+        if self.prior_residual > 0 and not self.prior:
+            raise MshumanError(f"prior_residual={self.prior_residual} corrects a prior's excitations, and the run has no "
+                               "prior: give --set prior=POLICY too, or leave prior_residual at 0")
         return self
 
 
@@ -355,7 +360,7 @@ BOUNDS: dict[str, dict[str, tuple]] = {
     "TrainConfig": {"collect_steps": AT_LEAST_ONE, "train_steps": AT_LEAST_ONE, "seed": (0, None, False, False),
                     "n_envs": AT_LEAST_ONE, "n_workers": NON_NEGATIVE, "torch_threads": NON_NEGATIVE,
                     "update_threads": NON_NEGATIVE, "normalize_clip": POSITIVE,
-                    "sar_phi": FRACTION, "checkpoint_freq": AT_LEAST_ONE},
+                    "sar_phi": FRACTION, "checkpoint_freq": AT_LEAST_ONE, "prior_residual": FRACTION},
     "SacConfig": {"learning_rate": POSITIVE, "buffer_size": AT_LEAST_ONE, "learning_starts": NON_NEGATIVE,
                   "batch_size": AT_LEAST_ONE, "tau": (0.0, 1.0, True, False), "gamma": FRACTION,
                   "train_freq": AT_LEAST_ONE, "env_steps_per_update": AT_LEAST_ONE},

@@ -43,7 +43,8 @@ _POOL: dict[str, list[gym.Env]] = {}
 
 
 def _pool_key(config) -> str:
-    return json.dumps([config.gym_id, config.make_kwargs(), config.prior], sort_keys=True, default=str)
+    residual = [config.prior_residual, config.action_mapping] if config.prior_residual else []  # its channels
+    return json.dumps([config.gym_id, config.make_kwargs(), config.prior, *residual], sort_keys=True, default=str)
 
 
 def acquire_task(config) -> gym.Env:
@@ -74,7 +75,8 @@ def make_task(config) -> gym.Env:
     if config.prior:  # the part's policy drives its muscles; the run learns the others
         from mshuman.training.prior import PartPrior, PriorDriven
 
-        task = PriorDriven(task, PartPrior(config.prior, task))
+        task = PriorDriven(task, PartPrior(config.prior, task), residual=float(config.prior_residual),
+                           mapping=config.action_mapping)
     return task
 
 

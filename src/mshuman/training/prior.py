@@ -12,6 +12,13 @@ whole body's state (the part's joints and muscle activations picked by name, the
 does not drive (``muscle_names``, ``muscle_ids``), and each step it adds the prior's for the others. Every
 action representation is built over it as over a task; the passive and random baselines act on the bare task
 below it (every muscle zero, every muscle random), as everywhere.
+
+With ``residual`` r > 0 (``--set prior_residual=r``) the learner also corrects the prior: its action gains one
+channel per prior muscle (named ``<muscle>:residual``, after the muscles it drives, so a policy trained without
+them keeps its actions first), and that muscle's excitation is ``clip(u_prior + r * a, 0, 1)``, with ``a`` in
+[-1, 1] the policy's action the channel value ``c`` (an excitation of the run's action mapping) came from:
+``a = mapping⁻¹(c)`` (:func:`mshuman.actions.base.action_from_excitation`; ``affine``: ``a = 2c - 1``). So the
+policy's zero action corrects nothing and the correction is linear in its action, whatever the mapping.
 """
 
 from __future__ import annotations
@@ -110,31 +117,65 @@ def _width(model: mujoco.MjModel, joint: int, position: bool) -> int:
     return 1
 
 
+#: suffix of the channel names of the learner's corrections to the prior's muscles (``residual`` > 0)
+RESIDUAL_SUFFIX = ":residual"
+
+
 class PriorDriven(gym.Wrapper):
     """``task`` whose muscles of ``prior`` follow it: the action is the other muscles' excitations
-    (:attr:`muscle_names` in the task's order), Box(0, 1)."""
+    (:attr:`muscle_names` in the task's order), Box(0, 1), and with ``residual`` > 0 one correction channel per
+    prior muscle after them (module docstring; ``mapping`` is the run's action mapping, which sets ``s``)."""
 
-    def __init__(self, task: gym.Env, prior: PartPrior):
+    def __init__(self, task: gym.Env, prior: PartPrior, residual: float = 0.0, mapping: str = "affine"):
         super().__init__(task)
         base = task.unwrapped
         self.prior = prior
         n = base.n_muscles
         self._learned = np.setdiff1d(np.arange(n), prior.muscles)
-        if len(self._learned) == 0:
+        if len(self._learned) == 0 and residual <= 0:
             raise MshumanError(f"prior {prior.source} drives every muscle of {base.loaded.name}: nothing is left to learn")
+        if not 0.0 <= residual <= 1.0:
+            raise MshumanError(f"prior_residual must be in [0, 1] (the largest correction of an excitation), got {residual}")
+        self.residual = float(residual)
         self.muscle_names = [base.muscle_names[i] for i in self._learned]
         self.muscle_ids = np.asarray(base.muscle_ids)[self._learned]
-        self.n_muscles = len(self._learned)
+        if self.residual > 0:  # the corrections, after the learned muscles; their actuators are the prior's muscles'
+            self.muscle_names += [base.muscle_names[i] + RESIDUAL_SUFFIX for i in prior.muscles]
+            self.muscle_ids = np.concatenate([self.muscle_ids, np.asarray(base.muscle_ids)[prior.muscles]])
+        self._mapping = mapping
+        self.n_muscles = len(self.muscle_names)
         self.action_space = gym.spaces.Box(0.0, 1.0, (self.n_muscles,), dtype=base.action_space.dtype)
         self._u = np.zeros(n, dtype=np.float64)
+        self.correction = np.zeros(len(prior.muscles))  # the last step's r * s(c) (zeros without residual)
+
+    def corrections(self, channels: np.ndarray) -> np.ndarray:
+        """``r * a``: the excitation added to each prior muscle for the correction channels ``c = mapping(a)``."""
+        from mshuman.actions.base import action_from_excitation
+
+        return self.residual * action_from_excitation(channels, self._mapping)
+
+    def prior_alone(self) -> np.ndarray:
+        """The action in which the prior alone drives the body: the learned muscles at zero, no correction."""
+        from mshuman.actions.base import excitation_from_action
+
+        a = np.zeros(self.n_muscles)
+        if self.residual > 0:
+            a[len(self._learned):] = excitation_from_action(np.zeros(1), self._mapping)[0]
+        return a
 
     def step(self, action):
         a = np.asarray(action)
         if a.shape != (self.n_muscles,):
             raise MshumanError(f"action has shape {a.shape}; with the prior {self.prior.source} the task takes "
-                               f"({self.n_muscles},): the excitations of the muscles it does not drive (muscle_names)")
-        self._u[self._learned] = a
-        self._u[self.prior.muscles] = self.prior.excitation()
+                               f"({self.n_muscles},): the excitations of the muscles it does not drive (muscle_names)"
+                               + (" and the corrections of the prior's" if self.residual > 0 else ""))
+        k = len(self._learned)
+        self._u[self._learned] = a[:k]
+        prior = self.prior.excitation()
+        if self.residual > 0:
+            self.correction = self.corrections(a[k:])
+            prior = np.clip(prior + self.correction, 0.0, 1.0)
+        self._u[self.prior.muscles] = prior
         return self.env.step(self._u)
 
     def close(self):

@@ -98,6 +98,23 @@ def train(config: TrainConfig, out: str | Path, *, force: bool = False, progress
         run.unlock()
 
 
+def extra_actions(source: dict, run: dict) -> int | None:
+    """How many actions the representation ``run`` (its ``representation.json``) has after those of ``source``,
+    a warm start's: 0 when they are the same; the count when ``run`` is ``source`` with muscles (channels)
+    appended, each its own action (the corrections of ``prior_residual``, :mod:`mshuman.training.prior`), for the
+    per-muscle and synergy kinds with the same clusters; None when it is anything else."""
+    keys = ("kind", "dim", "n_muscles", "mapping")
+    if {k: source.get(k) for k in keys} == {k: run.get(k) for k in keys}:
+        return 0
+    same = ("kind", "mapping", "clusters", "weights")
+    theirs, mine = list(source.get("muscle_names", [])), list(run.get("muscle_names", []))
+    appended = len(mine) - len(theirs)
+    if (run.get("kind") in ("muscles", "synergy") and {k: source.get(k) for k in same} == {k: run.get(k) for k in same}
+            and appended > 0 and mine[:len(theirs)] == theirs and run.get("dim") == source.get("dim", 0) + appended):
+        return appended
+    return None
+
+
 def init_source_of(config: TrainConfig) -> tuple[Path, dict]:
     """(model file, representation meta) of the policy ``config.init_from`` names for the run's first stage: that
     run's (or packed policy's) stage of the same name, its best policy when it has one, else its final model.
@@ -584,19 +601,21 @@ class _Trainer:
             rep.save(rep_dir)
         return rep_dir
 
-    def init_source(self, stage: Stage, rep_dir: Path) -> tuple[Path, bool]:
-        """The model file ``init_from`` names for the first stage and whether it was packed ``--actor-only``
-        (:func:`init_source_of`), also refused when its action space differs from this run's representation
-        in size (another model)."""
+    def init_source(self, stage: Stage, rep_dir: Path) -> tuple[Path, bool, int]:
+        """The model file ``init_from`` names for the first stage, whether it was packed ``--actor-only``
+        (:func:`init_source_of`) and how many actions this run's representation has after the source's (0, or
+        the corrections of ``prior_residual``: :func:`extra_actions`); refused when its action space differs
+        otherwise (another model)."""
         path, other = init_source_of(self.config)
         mine = read_json(rep_dir / META_FILE, dict)
+        extra = extra_actions(other, mine)
         keys = ("kind", "dim", "n_muscles", "mapping")
-        if {k: other.get(k) for k in keys} != {k: mine.get(k) for k in keys}:
+        if extra is None:
             raise MshumanError(f"init_from {self.config.init_from}: its {stage.name} stage acts through "
                                f"{ {k: other.get(k) for k in keys} }, this run's through { {k: mine.get(k) for k in keys} }; "
                                "give a policy of the same model, method and action mapping")
         packed = RunDirectory.open(self.config.init_from).read_json("packed.json") or {}
-        return path, bool(packed.get("actor_only"))
+        return path, bool(packed.get("actor_only")), extra
 
     def run_stage(self, stage: Stage, offset: int) -> None:
         """Train ``stage`` (its global env steps start at ``offset``) from its checkpoint or from the start, to
@@ -608,8 +627,8 @@ class _Trainer:
         eval_env = load_representation(self.envs.eval_task(), rep_dir)
         vec = self.envs.training_vec_env(rep_dir, run.stage_dir(stage.name) / "monitor", self.session)
         ckpt = run.latest_checkpoint(stage.name)
-        init, actor_only = (self.init_source(stage, rep_dir) if ckpt is None and index == 0 and cfg.init_from
-                            else (None, False))
+        init, actor_only, new_actions = (self.init_source(stage, rep_dir) if ckpt is None and index == 0
+                                         and cfg.init_from else (None, False, 0))
         # a second stage that starts from the first's recording (mshuman.training.handover), on a fresh start
         handover = ckpt is None and index == 1 and cfg.handover.mode != "fresh"
         # running observation statistics, restored from the checkpoint (or the warm start's policy, or the first
@@ -620,7 +639,8 @@ class _Trainer:
         if ckpt is not None:
             model, replay_seq, episodes_before = self._resumed_model(stage, ckpt, vec, eval_env)
         else:
-            model, replay_seq = self._new_model(stage, index, vec, eval_env, init, actor_only, handover), -1
+            model, replay_seq = self._new_model(stage, index, vec, eval_env, init, actor_only, handover,
+                                                new_actions), -1
             episodes_before = int(self.state.episodes)
             self.evals = [r for r in self.evals if r["stage"] != stage.name]  # rows of a killed, uncheckpointed try
         session = _StageSession(self, stage, offset, model, vec, eval_env, episodes_before, replay_seq)
@@ -655,7 +675,7 @@ class _Trainer:
         return model, int(replay_seq), int(cstate["episodes_before"])
 
     def _new_model(self, stage: Stage, index: int, vec, eval_env, init: Path | None, actor_only: bool,
-                   handover: bool):
+                   handover: bool, new_actions: int = 0):
         """A new model of the stage: SAC built from the config, then started from another policy (``init``), the
         first stage's critics (``handover.critic = carry``) and recording (``handover``), as the run says."""
         cfg, run = self.config, self.run_dir
@@ -671,7 +691,7 @@ class _Trainer:
             self.say(f"{stage.name}: starts with the {self.method.stages[0].name} stage's critics over "
                      f"excitations (entropy coefficient {carried.get('ent_coef', float('nan')):.3g})")
         if init is not None:
-            warm_start(model, init, actor_only=actor_only)
+            warm_start(model, init, actor_only=actor_only, new_actions=new_actions)
             model.policy_warmup = True
         if handover:
             self.state.handover[stage.name] = info = hand_over(
@@ -690,7 +710,8 @@ class _Trainer:
                         if cfg.handover.actor_delay else ""))
         self.say(f"{stage.name}: SAC on '{stage.representation}' ({model.action_space.shape[0]} actions, "
                  f"{model.observation_space.shape[0]} observations) for {budget} env steps on {self.envs.describe()}"
-                 + (f", starting from the policy {init}" if init is not None else ""))
+                 + (f", starting from the policy {init}" if init is not None else "")
+                 + (f" ({new_actions} new actions, at zero)" if new_actions else ""))
         return model
 
     def _finish_stage(self, session: _StageSession) -> None:
@@ -736,6 +757,12 @@ class _Trainer:
     def record(self) -> None:
         cfg, run = self.config, self.run_dir
         first = self.method.stages[0]
+        if cfg.prior_residual > 0:
+            raise MshumanError(f"record: the {first.name} stage is done (its policy is in {run.stage_dir(first.name)}), "
+                               "and its actions include corrections of the prior's muscles (prior_residual="
+                               f"{cfg.prior_residual}), which are not muscle excitations a latent could be fitted on; "
+                               "use the first stage's policy (mshuman pack RUN --stage " + first.name + "), or train "
+                               "without prior_residual for a second stage")
         t = time.perf_counter()
         env = load_representation(self.envs.eval_task(), self.representation_dir(first))
         sac = self.algo.load(run.stage_dir(first.name) / "model.zip", acting_only=True, device=cfg.device)

@@ -62,25 +62,58 @@ def wrap_normalizer(vec, config, saved_dir: Path | None = None):
                gamma=float(config.sac.gamma))
 
 
-def warm_start(model, source: Path, actor_only: bool = False) -> None:
+def warm_start(model, source: Path, actor_only: bool = False, new_actions: int = 0) -> None:
     """Copy the networks, optimizer moments and entropy coefficient of the SB3 model saved at ``source`` into
     ``model`` (built with the run's own hyper-parameters, schedule and step count 0): the first stage of a run
     with ``init_from``. SB3's ``set_parameters`` takes the state dicts; the learnt log α, a torch variable SB3
     keeps outside them, is copied here. ``actor_only`` (a policy packed with ``--actor-only``, whose critics and
     moments are zeros): only the actor's weights, the critics and optimizers stay freshly initialised (zero
-    weights would never learn). A file whose networks differ in shape is one :class:`MshumanError`."""
+    weights would never learn). ``new_actions`` > 0: ``model`` acts in that many more dimensions, after the
+    source's (:func:`widen_actions`); the optimizers start afresh. A file whose networks differ in shape
+    otherwise is one :class:`MshumanError`."""
     from stable_baselines3.common.save_util import load_from_zip_file
 
     try:
         _, params, variables = load_from_zip_file(str(source), device=model.device)
         if actor_only:
             params = {"policy": {k: v for k, v in params["policy"].items() if k.startswith("actor.")}}
-        model.set_parameters(params, exact_match=not actor_only, device=model.device)
+        if new_actions:
+            params = {"policy": widen_actions(params["policy"], model.policy.state_dict(), new_actions)}
+        model.set_parameters(params, exact_match=not (actor_only or new_actions), device=model.device)
     except (RuntimeError, KeyError, ValueError) as exc:
         raise MshumanError(f"init_from {source}: its networks do not fit this run's ({type(exc).__name__}: "
                            f"{str(exc).splitlines()[0]}); give a policy trained with the same task, representation "
                            "and net_arch") from exc
     copy_log_ent_coef(model, variables)
+
+
+def widen_actions(source: dict, target: dict, new_actions: int) -> dict:
+    """The policy state dict ``source`` made for ``new_actions`` more action dimensions, appended after its own
+    (``target``: the new policy's state dict, whose shapes it takes). The actor's mean and log-std layers get
+    zero rows for the new dimensions, so its deterministic action there is 0 whatever the observation; the new
+    log-std biases are the mean of the old ones (the new dimensions explore as much as the old do on average).
+    The critics' first layers, whose input is ``[observation, action]``, get zero columns for them, so every Q
+    value starts as the source's. Any other difference in shape is refused (``ValueError``)."""
+    import torch
+
+    out = {}
+    for key, value in source.items():
+        want = target.get(key)
+        if want is None or tuple(value.shape) == tuple(want.shape):
+            out[key] = value
+            continue
+        head = key.startswith("actor.mu.") or key.startswith("actor.log_std.")
+        if head and want.shape[0] == value.shape[0] + new_actions and want.shape[1:] == value.shape[1:]:
+            fill = value.mean() if key == "actor.log_std.bias" else 0.0
+            pad = torch.full((new_actions, *value.shape[1:]), float(fill), dtype=value.dtype, device=value.device)
+            out[key] = torch.cat([value, pad], dim=0)
+        elif value.dim() == 2 and want.shape == (value.shape[0], value.shape[1] + new_actions):
+            pad = torch.zeros((value.shape[0], new_actions), dtype=value.dtype, device=value.device)
+            out[key] = torch.cat([value, pad], dim=1)
+        else:
+            raise ValueError(f"{key} is {tuple(value.shape)}, the run's {tuple(want.shape)}: not {new_actions} more "
+                             "actions")
+    return out
 
 
 def copy_log_ent_coef(model, variables: dict | None) -> float | None:
