@@ -62,7 +62,7 @@ def test_widened_actions_start_where_the_source_acts_and_values(tmp_path):
     from stable_baselines3 import SAC
     from training_helpers import box_env
 
-    from mshuman.training.sac import warm_start, widen_actions
+    from mshuman.training.sac import NEW_ACTION_LOG_STD, warm_start, widen_actions
 
     kw = dict(learning_starts=0, policy_kwargs={"net_arch": [16, 16]}, seed=0)
     source = SAC("MlpPolicy", box_env(4, 3)(), **kw)
@@ -81,6 +81,6 @@ def test_widened_actions_start_where_the_source_acts_and_values(tmp_path):
         for q_src, q_wide in zip(source.critic_target(obs, a_src), wide.critic_target(obs, torch.cat([a_src, new], 1))):
             torch.testing.assert_close(q_wide, q_src)
     log_std = wide.policy.state_dict()["actor.log_std.bias"]
-    torch.testing.assert_close(log_std[3:], source.policy.state_dict()["actor.log_std.bias"].mean().repeat(2))
+    assert torch.equal(log_std[3:], torch.full((2,), NEW_ACTION_LOG_STD))
     with pytest.raises(ValueError, match="not 1 more actions"):  # 2 are new, not 1
         widen_actions(source.policy.state_dict(), wide.policy.state_dict(), 1)

@@ -87,11 +87,18 @@ def warm_start(model, source: Path, actor_only: bool = False, new_actions: int =
     copy_log_ent_coef(model, variables)
 
 
+#: log-std of a widened policy's new actions (std 0.0067 before the tanh): they start near their mean and
+#: explore little until the critics value them. The full-body policy with the legs' prior falls from small noise
+#: on the legs: its stochastic training episodes, 346 steps on seeds 200-205 with exact zero corrections, took 79
+#: with the new actions at std 0.082 (log-std -2.5) and 91 at 0.025 (r = 0.2; measured, docs/training.md).
+NEW_ACTION_LOG_STD = -5.0
+
+
 def widen_actions(source: dict, target: dict, new_actions: int) -> dict:
     """The policy state dict ``source`` made for ``new_actions`` more action dimensions, appended after its own
     (``target``: the new policy's state dict, whose shapes it takes). The actor's mean and log-std layers get
-    zero rows for the new dimensions, so its deterministic action there is 0 whatever the observation; the new
-    log-std biases are the mean of the old ones (the new dimensions explore as much as the old do on average).
+    zero rows for the new dimensions, so its deterministic action there is 0 whatever the observation, and its
+    log-std there is :data:`NEW_ACTION_LOG_STD`.
     The critics' first layers, whose input is ``[observation, action]``, get zero columns for them, so every Q
     value starts as the source's. Any other difference in shape is refused (``ValueError``)."""
     import torch
@@ -104,7 +111,7 @@ def widen_actions(source: dict, target: dict, new_actions: int) -> dict:
             continue
         head = key.startswith("actor.mu.") or key.startswith("actor.log_std.")
         if head and want.shape[0] == value.shape[0] + new_actions and want.shape[1:] == value.shape[1:]:
-            fill = value.mean() if key == "actor.log_std.bias" else 0.0
+            fill = NEW_ACTION_LOG_STD if key == "actor.log_std.bias" else 0.0
             pad = torch.full((new_actions, *value.shape[1:]), float(fill), dtype=value.dtype, device=value.device)
             out[key] = torch.cat([value, pad], dim=0)
         elif value.dim() == 2 and want.shape == (value.shape[0], value.shape[1] + new_actions):
