@@ -89,8 +89,9 @@ def warm_start(model, source: Path, actor_only: bool = False, new_actions: int =
 
 #: log-std of a widened policy's new actions (std 0.0067 before the tanh): they start near their mean and
 #: explore little until the critics value them. The full-body policy with the legs' prior falls from small noise
-#: on the legs: its stochastic training episodes, 346 steps on seeds 200-205 with exact zero corrections, took 79
-#: with the new actions at std 0.082 (log-std -2.5) and 91 at 0.025 (r = 0.2; measured, docs/training.md).
+#: on the legs: in the first minute of its warm start (100 corrections, r = 0.2; docs/training.md) its training
+#: episodes lasted 344 steps without corrections, 46 with the old actions' mean log-std (-0.14) on the new ones,
+#: 77 with -2.5 and 355 with -5 (measured).
 NEW_ACTION_LOG_STD = -5.0
 
 
