@@ -82,5 +82,14 @@ def test_widened_actions_start_where_the_source_acts_and_values(tmp_path):
             torch.testing.assert_close(q_wide, q_src)
     log_std = wide.policy.state_dict()["actor.log_std.bias"]
     assert torch.equal(log_std[3:], torch.full((2,), NEW_ACTION_LOG_STD))
+    # the optimizers' moments go on: the old entries as they were, the new ones zero, the same step count
+    for part, key, rows in (("actor", "mu.weight", True), ("critic", "qf0.0.weight", False)):
+        params = dict(getattr(wide, part).named_parameters())
+        theirs = dict(getattr(source, part).named_parameters())
+        old, new = getattr(source, part).optimizer.state[theirs[key]], getattr(wide, part).optimizer.state[params[key]]
+        for moment in ("exp_avg", "exp_avg_sq"):
+            kept, added = (new[moment][:3], new[moment][3:]) if rows else (new[moment][:, :-2], new[moment][:, -2:])
+            assert torch.equal(kept, old[moment]) and not added.any() and old[moment].abs().sum() > 0
+        assert float(new["step"]) == float(old["step"]) > 0
     with pytest.raises(ValueError, match="not 1 more actions"):  # 2 are new, not 1
         widen_actions(source.policy.state_dict(), wide.policy.state_dict(), 1)

@@ -69,8 +69,8 @@ def warm_start(model, source: Path, actor_only: bool = False, new_actions: int =
     keeps outside them, is copied here. ``actor_only`` (a policy packed with ``--actor-only``, whose critics and
     moments are zeros): only the actor's weights, the critics and optimizers stay freshly initialised (zero
     weights would never learn). ``new_actions`` > 0: ``model`` acts in that many more dimensions, after the
-    source's (:func:`widen_actions`); the optimizers start afresh. A file whose networks differ in shape
-    otherwise is one :class:`MshumanError`."""
+    source's (:func:`widen_actions`, the optimizers' moments too: :func:`widen_optimizer`). A file whose networks
+    differ in shape otherwise is one :class:`MshumanError`."""
     from stable_baselines3.common.save_util import load_from_zip_file
 
     try:
@@ -78,8 +78,13 @@ def warm_start(model, source: Path, actor_only: bool = False, new_actions: int =
         if actor_only:
             params = {"policy": {k: v for k, v in params["policy"].items() if k.startswith("actor.")}}
         if new_actions:
-            params = {"policy": widen_actions(params["policy"], model.policy.state_dict(), new_actions)}
-        model.set_parameters(params, exact_match=not (actor_only or new_actions), device=model.device)
+            target = model.policy.state_dict()
+            widened = {"policy": widen_actions(params["policy"], target, new_actions)}
+            for part in ("actor", "critic") if not actor_only else ():
+                names = _optimizer_names(getattr(model, part), part + ".")
+                widened[f"{part}.optimizer"] = widen_optimizer(params[f"{part}.optimizer"], names, target, new_actions)
+            params = {**params, **widened} if not actor_only else widened
+        model.set_parameters(params, exact_match=not actor_only, device=model.device)
     except (RuntimeError, KeyError, ValueError) as exc:
         raise MshumanError(f"init_from {source}: its networks do not fit this run's ({type(exc).__name__}: "
                            f"{str(exc).splitlines()[0]}); give a policy trained with the same task, representation "
@@ -99,29 +104,47 @@ def widen_actions(source: dict, target: dict, new_actions: int) -> dict:
     """The policy state dict ``source`` made for ``new_actions`` more action dimensions, appended after its own
     (``target``: the new policy's state dict, whose shapes it takes). The actor's mean and log-std layers get
     zero rows for the new dimensions, so its deterministic action there is 0 whatever the observation, and its
-    log-std there is :data:`NEW_ACTION_LOG_STD`.
-    The critics' first layers, whose input is ``[observation, action]``, get zero columns for them, so every Q
-    value starts as the source's. Any other difference in shape is refused (``ValueError``)."""
+    log-std there is :data:`NEW_ACTION_LOG_STD`. The critics' first layers, whose input is ``[observation,
+    action]``, get zero columns for them, so every Q value starts as the source's. Any other difference in shape
+    is refused (``ValueError``)."""
+    return {key: _widened(key, value, target.get(key), new_actions,
+                          NEW_ACTION_LOG_STD if key == "actor.log_std.bias" else 0.0)
+            for key, value in source.items()}
+
+
+def widen_optimizer(state: dict, names: list[str], target: dict, new_actions: int) -> dict:
+    """An optimizer's saved state (Adam's moments) widened as :func:`widen_actions` widens its parameters
+    (``names``: their policy state-dict keys in the optimizer's order), the new entries' moments zero; its step
+    counts are kept, so the old entries go on as they were."""
+    out = {"param_groups": state["param_groups"], "state": {}}
+    for index, entry in state["state"].items():
+        key = names[int(index)]
+        out["state"][index] = {k: (_widened(key, v, target.get(key), new_actions, 0.0)
+                                   if k in ("exp_avg", "exp_avg_sq", "max_exp_avg_sq") else v)
+                               for k, v in entry.items()}
+    return out
+
+
+def _optimizer_names(module, prefix: str) -> list[str]:
+    """The policy state-dict keys of ``module.optimizer``'s parameters, in its order."""
+    name = {id(p): prefix + n for n, p in module.named_parameters()}
+    return [name[id(p)] for group in module.optimizer.param_groups for p in group["params"]]
+
+
+def _widened(key: str, value, want, new_actions: int, fill: float):
+    """``value`` (a parameter of ``key``, or its moment) in the shape ``want`` of the widened network."""
     import torch
 
-    out = {}
-    for key, value in source.items():
-        want = target.get(key)
-        if want is None or tuple(value.shape) == tuple(want.shape):
-            out[key] = value
-            continue
-        head = key.startswith("actor.mu.") or key.startswith("actor.log_std.")
-        if head and want.shape[0] == value.shape[0] + new_actions and want.shape[1:] == value.shape[1:]:
-            fill = NEW_ACTION_LOG_STD if key == "actor.log_std.bias" else 0.0
-            pad = torch.full((new_actions, *value.shape[1:]), float(fill), dtype=value.dtype, device=value.device)
-            out[key] = torch.cat([value, pad], dim=0)
-        elif value.dim() == 2 and want.shape == (value.shape[0], value.shape[1] + new_actions):
-            pad = torch.zeros((value.shape[0], new_actions), dtype=value.dtype, device=value.device)
-            out[key] = torch.cat([value, pad], dim=1)
-        else:
-            raise ValueError(f"{key} is {tuple(value.shape)}, the run's {tuple(want.shape)}: not {new_actions} more "
-                             "actions")
-    return out
+    if want is None or tuple(value.shape) == tuple(want.shape):
+        return value
+    head = key.startswith("actor.mu.") or key.startswith("actor.log_std.")
+    if head and want.shape[0] == value.shape[0] + new_actions and want.shape[1:] == value.shape[1:]:
+        pad = torch.full((new_actions, *value.shape[1:]), float(fill), dtype=value.dtype, device=value.device)
+        return torch.cat([value, pad], dim=0)
+    if value.dim() == 2 and tuple(want.shape) == (value.shape[0], value.shape[1] + new_actions):
+        return torch.cat([value, torch.zeros((value.shape[0], new_actions), dtype=value.dtype, device=value.device)],
+                         dim=1)
+    raise ValueError(f"{key} is {tuple(value.shape)}, the run's {tuple(want.shape)}: not {new_actions} more actions")
 
 
 def copy_log_ent_coef(model, variables: dict | None) -> float | None:
