@@ -73,6 +73,7 @@ def _always(action: np.ndarray):
     """``predict(obs)`` that gives ``action`` on every observation."""
     return lambda obs: action
 
+
 def _mean(values) -> float | None:
     v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v)]

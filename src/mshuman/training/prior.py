@@ -124,7 +124,7 @@ RESIDUAL_SUFFIX = ":residual"
 class PriorDriven(gym.Wrapper):
     """``task`` whose muscles of ``prior`` follow it: the action is the other muscles' excitations
     (:attr:`muscle_names` in the task's order), Box(0, 1), and with ``residual`` > 0 one correction channel per
-    prior muscle after them (module docstring; ``mapping`` is the run's action mapping, which sets ``s``)."""
+    prior muscle after them (module docstring; ``mapping``: the run's action mapping, inverted to read them)."""
 
     def __init__(self, task: gym.Env, prior: PartPrior, residual: float = 0.0, mapping: str = "affine"):
         super().__init__(task)
@@ -146,7 +146,7 @@ class PriorDriven(gym.Wrapper):
         self.n_muscles = len(self.muscle_names)
         self.action_space = gym.spaces.Box(0.0, 1.0, (self.n_muscles,), dtype=base.action_space.dtype)
         self._u = np.zeros(n, dtype=np.float64)
-        self.correction = np.zeros(len(prior.muscles))  # the last step's r * s(c) (zeros without residual)
+        self.correction = np.zeros(len(prior.muscles))  # the last step's r * a (zeros without residual)
 
     def corrections(self, channels: np.ndarray) -> np.ndarray:
         """``r * a``: the excitation added to each prior muscle for the correction channels ``c = mapping(a)``."""
