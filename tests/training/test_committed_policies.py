@@ -13,7 +13,8 @@ POLICIES = Path(__file__).resolve().parents[2] / "policies"
 # prosthesis' 7x; README "Results")
 @pytest.mark.parametrize(("name", "factor"), [("legs-walk-tsht", 3.0), ("legs-walk-tsht-long", 20.0),
                                               ("legs-walk-tsht-track", 20.0), ("full-walk-tsht", 2.0),
-                                              ("full-walk-prior", 5.0), ("exo-walk-e2e", 3.0),
+                                              ("full-walk-prior", 5.0), ("full-walk-prior-warm", 5.0),
+                                              ("exo-walk-e2e", 3.0),
                                               ("exo-walk-tsht", 3.0), ("prosthetic-walk-e2e", 2.0),
                                               ("prosthetic-walk-tsht", 2.0)])
 def test_a_committed_policy_beats_passive_and_random_on_the_same_episodes(name, factor, ms_human_dir, monkeypatch):
