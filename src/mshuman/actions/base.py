@@ -92,10 +92,14 @@ def action_from_excitation(u: np.ndarray, mapping: str = "affine") -> np.ndarray
     if mapping == "affine":
         return np.clip(2.0 * u - 1.0, -1.0, 1.0)
     if mapping == "sigmoid":
-        lo, hi = excitation_from_action(np.array([-1.0, 1.0]), "sigmoid").ravel()
+        lo, hi = _SIGMOID_RANGE
         v = np.clip(u, lo, hi)
         return np.clip(SIGMOID_CENTRE + np.log(v / (1.0 - v)) / SIGMOID_GAIN, -1.0, 1.0)
     raise MshumanError(f"unknown excitation mapping {mapping!r}; choose one of {', '.join(EXCITATION_MAPPINGS)}")
+
+
+#: the sigmoid mapping's excitations of the actions -1 and 1 (its range), computed once
+_SIGMOID_RANGE = tuple(float(x) for x in excitation_from_action(np.array([-1.0, 1.0]), "sigmoid"))
 
 
 def unit_from_symmetric(a: np.ndarray) -> np.ndarray:

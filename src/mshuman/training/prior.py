@@ -29,6 +29,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
+from mshuman.actions.base import action_from_excitation, excitation_from_action
 from mshuman.errors import MshumanError
 
 #: Settings of the prior's own task: only its observation is used, so its episode never ends on its own.
@@ -146,18 +147,13 @@ class PriorDriven(gym.Wrapper):
         self.n_muscles = len(self.muscle_names)
         self.action_space = gym.spaces.Box(0.0, 1.0, (self.n_muscles,), dtype=base.action_space.dtype)
         self._u = np.zeros(n, dtype=np.float64)
-        self.correction = np.zeros(len(prior.muscles))  # the last step's r * a (zeros without residual)
 
     def corrections(self, channels: np.ndarray) -> np.ndarray:
         """``r * a``: the excitation added to each prior muscle for the correction channels ``c = mapping(a)``."""
-        from mshuman.actions.base import action_from_excitation
-
         return self.residual * action_from_excitation(channels, self._mapping)
 
     def prior_alone(self) -> np.ndarray:
         """The action in which the prior alone drives the body: the learned muscles at zero, no correction."""
-        from mshuman.actions.base import excitation_from_action
-
         a = np.zeros(self.n_muscles)
         if self.residual > 0:
             a[len(self._learned):] = excitation_from_action(np.zeros(1), self._mapping)[0]
@@ -173,8 +169,7 @@ class PriorDriven(gym.Wrapper):
         self._u[self._learned] = a[:k]
         prior = self.prior.excitation()
         if self.residual > 0:
-            self.correction = self.corrections(a[k:])
-            prior = np.clip(prior + self.correction, 0.0, 1.0)
+            prior = np.clip(prior + self.corrections(a[k:]), 0.0, 1.0)
         self._u[self.prior.muscles] = prior
         return self.env.step(self._u)
 
